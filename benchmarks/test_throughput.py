@@ -8,7 +8,7 @@ import torch
 from ocean_bench.agents.sac import SAC
 from ocean_bench.config import AgentConfig, DynamicsConfig, RolloutConfig
 from ocean_bench.dynamics.ensemble import DynamicsModel, EnsembleDynamics
-from ocean_bench.dynamics.train import ensemble_loss
+from ocean_bench.dynamics.train import make_optimizer, train_step
 from ocean_bench.envs import termination_fn
 from ocean_bench.rollout import make_rollout
 
@@ -34,16 +34,10 @@ def test_dynamics_train_step(benchmark):
     torch.manual_seed(0)
     cfg = DynamicsConfig()
     model = EnsembleDynamics(OBS, ACT, cfg)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    opt = make_optimizer(model)
     x, y = torch.randn(cfg.num_members, B, OBS + ACT), torch.randn(cfg.num_members, B, OBS + 1)
 
-    def step():
-        loss = ensemble_loss(model, x, y)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-
-    benchmark.pedantic(step, rounds=100, iterations=1, warmup_rounds=3)
+    benchmark.pedantic(train_step, args=(model, opt, x, y), rounds=100, iterations=1, warmup_rounds=3)
     benchmark.extra_info["steps_per_s"] = 1.0 / benchmark.stats["mean"]
 
 

@@ -34,7 +34,7 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
     from ocean_bench.agents.sac import SAC
     from ocean_bench.config import AgentConfig, DynamicsConfig
     from ocean_bench.dynamics.ensemble import DynamicsModel, EnsembleDynamics
-    from ocean_bench.dynamics.train import ensemble_loss
+    from ocean_bench.dynamics.train import make_optimizer, train_step
     from ocean_bench.envs import termination_fn
 
     torch.manual_seed(0)
@@ -46,15 +46,9 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
     combo = COMBO(AgentConfig(algo="combo"), obs_dim, act_dim, cql_weight=1.0, real_ratio=0.5, device=device)
     cfg = DynamicsConfig()
     ens = EnsembleDynamics(obs_dim, act_dim, cfg).to(device)
-    opt = torch.optim.Adam(ens.parameters(), lr=cfg.lr)
+    opt = make_optimizer(ens)
     x = torch.randn(cfg.num_members, b, obs_dim + act_dim, device=device)
     y = torch.randn(cfg.num_members, b, obs_dim + 1, device=device)
-
-    def dyn_step():
-        loss = ensemble_loss(ens, x, y)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
 
     model = DynamicsModel(ens, termination_fn("walker2d"))
     rows = 20_000
@@ -63,7 +57,7 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
     return {
         "sac_steps_per_s": _rate(lambda: sac.update(batch), seconds, device),
         "combo_steps_per_s": _rate(lambda: combo.update(batch), seconds, device),
-        "dynamics_steps_per_s": _rate(dyn_step, seconds, device),
+        "dynamics_steps_per_s": _rate(lambda: train_step(ens, opt, x, y), seconds, device),
         "model_rows_per_s": rows * _rate(lambda: model.step(obs, act, member, ("max_aleatoric",)), seconds, device),
     }
 

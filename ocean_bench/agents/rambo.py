@@ -131,7 +131,7 @@ class RAMBO(SAC):
         """``cfg.bc_epochs`` epochs of shuffled minibatches (the last partial batch dropped) with a
         fresh Adam at ``cfg.bc_lr``. obs (N, obs_dim), act (N, A). Returns each epoch's mean loss."""
         cfg = self.cfg
-        opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.bc_lr)
+        opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.bc_lr, foreach=True)
         n = len(obs)
         bs = min(cfg.bc_batch_size, n)
         losses = []
@@ -212,7 +212,7 @@ class RAMBO(SAC):
     def _adversary_optimizer(self, ensemble: EnsembleDynamics) -> torch.optim.Optimizer:
         """Adam over the ensemble's parameters, created at the first update and kept across updates."""
         if self.adv_opt is None:
-            self.adv_opt = torch.optim.Adam(ensemble.parameters(), lr=self.cfg.adv_lr)
+            self.adv_opt = torch.optim.Adam(ensemble.parameters(), lr=self.cfg.adv_lr, foreach=True)
             if self._adv_opt_state is not None:
                 self.adv_opt.load_state_dict(self._adv_opt_state)
                 self._adv_opt_state = None

@@ -76,7 +76,8 @@ class SAC:
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.zeros((), device=device, requires_grad=True)
         self.target_entropy = -float(act_dim)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, foreach=True)
+        self._actor_params = list(self.actor.parameters())
+        self.actor_opt = torch.optim.Adam(self._actor_params, lr=cfg.actor_lr, foreach=True)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, foreach=True)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr)
 
@@ -130,7 +131,8 @@ class SAC:
         (no host sync here: the caller decides when to read them)."""
         actor_loss, logp = self.actor_loss(batch["observations"])
         self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
+        # gradients of the actor's parameters only: the critics' would be discarded anyway
+        actor_loss.backward(inputs=self._actor_params)
         self.actor_opt.step()
 
         alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()

@@ -37,6 +37,21 @@ def ensemble_loss(model: EnsembleDynamics, inputs: torch.Tensor, targets: torch.
     return nll.sum() + decay + bounds
 
 
+def make_optimizer(model: EnsembleDynamics) -> torch.optim.Adam:
+    """Adam at ``cfg.lr`` over every parameter; foreach (same numbers as the per-tensor loop, faster)."""
+    return torch.optim.Adam(model.parameters(), lr=model.cfg.lr, foreach=True)
+
+
+def train_step(model: EnsembleDynamics, opt: torch.optim.Optimizer, inputs: torch.Tensor,
+               targets: torch.Tensor) -> torch.Tensor:
+    """One gradient step on :func:`ensemble_loss`; inputs (E, B, in), targets (E, B, out). Returns the loss."""
+    loss = ensemble_loss(model, inputs, targets)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    return loss.detach()
+
+
 @torch.no_grad()
 def holdout_mse(model: EnsembleDynamics, inputs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     """(E,) mean squared error of each member's mean on the holdout set."""
@@ -58,7 +73,7 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
     train_idx, hold_idx = perm[holdout:], perm[:holdout]
     model = EnsembleDynamics(obs_dim, act_dim, cfg).to(device)
     model.set_input_scaler(inputs[train_idx])
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    opt = make_optimizer(model)
     E, bs = cfg.num_members, cfg.batch_size
     hold_in, hold_tg = inputs[hold_idx], targets[hold_idx]
     best = holdout_mse(model, hold_in, hold_tg)
@@ -69,10 +84,7 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
         order = torch.stack([train_idx[torch.randperm(n_train, generator=gen).to(device)] for _ in range(E)])
         for b in range(0, n_train, bs):
             idx = order[:, b:b + bs]  # (E, bs): each member its own shuffle
-            loss = ensemble_loss(model, inputs[idx], targets[idx])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+            train_step(model, opt, inputs[idx], targets[idx])
             steps += 1
         epoch += 1
         mse = holdout_mse(model, hold_in, hold_tg)

@@ -21,7 +21,7 @@ runner = CliRunner()
 def _cell_rows(scores, rollout="mbpo", hashes=None, task="hopper-random-v2"):
     return pd.DataFrame({
         "task": task, "algo": "mopo", "rollout": rollout, "n": 10, "delta": "0.5", "u_T": "mean",
-        "selection": "min", "estimator": "max_aleatoric", "lam": 1.0, "profile": "ci",
+        "selection": "min", "estimator": "max_aleatoric", "lam": 1.0, "profile": "test",
         "seed": range(len(scores)), "config_hash": hashes or [f"h{i}" for i in range(len(scores))],
         "run_id": [f"r{rollout}{i}" for i in range(len(scores))], "score": scores})
 
@@ -74,7 +74,7 @@ def _store(tmp_path, scores_by_rollout):
     tmp_path.mkdir(parents=True, exist_ok=True)
     suite = tmp_path / "reg.toml"
     suite.write_text(textwrap.dedent("""
-        profile = "ci"
+        profile = "test"
         seeds = 3
         [[matrix]]
         task = ["hopper-random-v2"]

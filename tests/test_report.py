@@ -259,10 +259,10 @@ def test_results_without_a_suite_file(tmp_path):
 
 
 def test_mixed_profiles_need_a_choice(smoke_store):
-    write_synthetic_run(smoke_store, "mini4", "hopper-random-v2", "mopo", "mbpo", 0, [1.0], profile="ci")
-    with pytest.raises(OceanBenchError, match="mix profiles ci, smoke"):
+    write_synthetic_run(smoke_store, "mini4", "hopper-random-v2", "mopo", "mbpo", 0, [1.0], profile="test")
+    with pytest.raises(OceanBenchError, match="mix profiles smoke, test"):
         load_results(smoke_store, "mini4")
-    res = load_results(smoke_store, "mini4", profile="ci")
+    res = load_results(smoke_store, "mini4", profile="test")
     assert len(res.runs) == 1
 
 

@@ -23,7 +23,7 @@ runner = CliRunner()
 def _suite(tmp_path, rollouts, extra=""):
     p = tmp_path / "sched.toml"
     p.write_text(textwrap.dedent(f"""
-        profile = "ci"
+        profile = "test"
         seeds = 1
         [[matrix]]
         task = ["hopper-random-v2"]

@@ -1,0 +1,87 @@
+"""Plant a regression on purpose and check that `ocean-bench regress` catches it (issue 9).
+
+    python scripts/planted_regression.py BREAK [--suite ci] [--baseline results/baselines/ci.parquet]
+
+BREAK is one of the names in BREAKS below, or ``none`` (the unchanged code: regress must pass).
+The suite's runs are trained from scratch into a temporary results folder (or ``--results``) with
+the break applied inside every worker process; the code on disk is never modified. Then
+``ocean-bench regress`` compares them with the baseline and this script exits with its exit code:
+0 when every cell is within tolerance, 1 when a cell regressed (what a planted break should give).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+
+def _flip_mopo_penalty() -> None:
+    """MOPO stores r + lambda * u instead of r - lambda * u (a sign slip in the penalty)."""
+    from ocean_bench.agents.mopo import MOPO
+
+    MOPO.model_reward = lambda self, rewards, uncertainty: rewards + self.penalty_coef * uncertainty
+
+
+def _no_exploration() -> None:
+    """OCEAN never finds a state explorable (u_T below every state's uncertainty): the exploration
+    range is dead code and OCEAN stores only policy transitions (truncation still applies)."""
+    from ocean_bench.rollout.ocean import OceanRollout
+
+    OceanRollout.threshold = lambda self, state_u: float("-inf")
+
+
+def _no_model_penalty() -> None:
+    """MOPO's penalty is dropped (the model's reward is stored as is)."""
+    from ocean_bench.agents.mopo import MOPO
+
+    MOPO.model_reward = lambda self, rewards, uncertainty: rewards
+
+
+BREAKS = {"mopo-penalty-sign": _flip_mopo_penalty, "no-exploration": _no_exploration,
+          "no-penalty": _no_model_penalty, "none": lambda: None}
+
+
+def _run(spec, root: str, brk: str, threads: int) -> str:
+    import torch
+
+    from ocean_bench import train
+
+    torch.set_num_threads(threads)
+    BREAKS[brk]()
+    train.run(spec, Path(root))
+    return spec.run_id
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("brk", metavar="BREAK", choices=sorted(BREAKS))
+    ap.add_argument("--suite", default="ci")
+    ap.add_argument("--baseline", default="results/baselines/ci.parquet")
+    ap.add_argument("--results", default=None, help="results folder (default: a temporary one)")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+
+    import multiprocessing as mp
+
+    from ocean_bench.suites import load_suite, resolve_sources
+
+    specs = resolve_sources(load_suite(args.suite).specs)
+    root = args.results or tempfile.mkdtemp(prefix=f"planted-{args.brk}-")
+    threads = max(1, (mp.cpu_count() or 1) // args.workers)
+    print(f"break {args.brk!r}: {len(specs)} runs of suite {args.suite} -> {root}", flush=True)
+    with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
+        for i, run_id in enumerate(pool.map(_run, specs, [root] * len(specs), [args.brk] * len(specs),
+                                            [threads] * len(specs)), 1):
+            print(f"  [{i}/{len(specs)}] {run_id} done", flush=True)
+    cmd = ["ocean-bench", "regress", args.suite, "--baseline", args.baseline, "--results", root]
+    rc = subprocess.call(cmd)
+    print(f"regress exit code {rc} (break {args.brk!r})")
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

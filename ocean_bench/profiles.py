@@ -24,8 +24,8 @@ PROFILES: dict[str, dict[str, dict]] = {
               "data": {"size": 20_000}, "dynamics": {"max_epochs": 5},
               "agent": {"rollout_batch_size": 2_000, "rollout_freq": 500, "bc_epochs": 2, "adv_steps": 50}},
     # the CI regression suite (suites/ci.toml, `.ci/run`): the smallest scale at which MOPO learns
-    # something on halfcheetah-random (normalized ~2 at 15k steps, ~14 at 20k), so that an algorithmic
-    # break moves the score by more than the seeds' spread; ~4 minutes per run on one core
+    # something on halfcheetah-random (normalized ~2 at 15k steps, 9-16 at 20k), so that an algorithmic
+    # break moves the score by more than the seeds' spread; 3.5 (mbpo) to 5.5 (OCEAN) minutes per run on one core
     "ci": {"run": {"total_steps": 20_000, "eval_every": 5_000, "eval_episodes": 2, "final_eval_episodes": 5},
            "data": {"size": 50_000}, "dynamics": {"max_epochs": 20},
            "agent": {"rollout_batch_size": 5_000, "bc_epochs": 5, "adv_steps": 50}},

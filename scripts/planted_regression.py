@@ -16,7 +16,6 @@ import subprocess
 import sys
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 
 def _flip_mopo_penalty() -> None:
@@ -45,15 +44,12 @@ BREAKS = {"mopo-penalty-sign": _flip_mopo_penalty, "no-exploration": _no_explora
           "no-penalty": _no_model_penalty, "none": lambda: None}
 
 
-def _run(spec, root: str, brk: str, threads: int) -> str:
-    import torch
+def _run(spec, root: str, brk: str, threads: int) -> tuple[str, str, str | None]:
+    """The scheduler's own worker function, with the break applied first in this process."""
+    from ocean_bench.schedule import execute
 
-    from ocean_bench import train
-
-    torch.set_num_threads(threads)
     BREAKS[brk]()
-    train.run(spec, Path(root))
-    return spec.run_id
+    return execute(spec, root, threads)
 
 
 def main() -> int:
@@ -67,16 +63,19 @@ def main() -> int:
 
     import multiprocessing as mp
 
+    from ocean_bench.schedule.local import threads_per_worker
     from ocean_bench.suites import load_suite, resolve_sources
 
     specs = resolve_sources(load_suite(args.suite).specs)
     root = args.results or tempfile.mkdtemp(prefix=f"planted-{args.brk}-")
-    threads = max(1, (mp.cpu_count() or 1) // args.workers)
+    threads = threads_per_worker(args.workers)
     print(f"break {args.brk!r}: {len(specs)} runs of suite {args.suite} -> {root}", flush=True)
     with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
-        for i, run_id in enumerate(pool.map(_run, specs, [root] * len(specs), [args.brk] * len(specs),
-                                            [threads] * len(specs)), 1):
-            print(f"  [{i}/{len(specs)}] {run_id} done", flush=True)
+        for i, (run_id, status, err) in enumerate(pool.map(_run, specs, [root] * len(specs), [args.brk] * len(specs),
+                                                           [threads] * len(specs)), 1):
+            print(f"  [{i}/{len(specs)}] {run_id} {status}" + (f": {err}" if err else ""), flush=True)
+            if status != "done":
+                sys.exit(f"error: run {run_id} failed, so regress would judge a missing run, not the break")
     cmd = ["ocean-bench", "regress", args.suite, "--baseline", args.baseline, "--results", root]
     rc = subprocess.call(cmd)
     print(f"regress exit code {rc} (break {args.brk!r})")

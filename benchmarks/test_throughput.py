@@ -30,9 +30,10 @@ def test_sac_update(benchmark):
     benchmark.extra_info["steps_per_s"] = 1.0 / benchmark.stats["mean"]
 
 
-def test_dynamics_train_step(benchmark):
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_dynamics_train_step(benchmark, precision):
     torch.manual_seed(0)
-    cfg = DynamicsConfig()
+    cfg = DynamicsConfig(precision=precision)
     model = EnsembleDynamics(OBS, ACT, cfg)
     opt = make_optimizer(model)
     x, y = torch.randn(cfg.num_members, B, OBS + ACT), torch.randn(cfg.num_members, B, OBS + 1)

@@ -57,6 +57,8 @@ def run_single(
     lam: float = typer.Option(1.0, "--lambda", help="Truncation coefficient lambda (threshold lambda * u_max)."),
     n: int = typer.Option(10, "--n-explore", help="Exploration actions per state."),
     model_precision: str = typer.Option("fp32", help="Ensemble forward in rollouts: fp32 | bf16 (opt-in, faster)."),
+    dynamics_precision: str = typer.Option("fp32", help="Matmuls of dynamics training: fp32 | bf16 (opt-in, "
+                                                        "faster)."),
     steps: int = typer.Option(None, help="Override the profile's gradient steps."),
     rollout_length: int = typer.Option(None, help="Override the per-task rollout length."),
     penalty_coef: float = typer.Option(None, help="Override the per-task MOPO penalty coefficient."),
@@ -64,7 +66,7 @@ def run_single(
     device: str = typer.Option("cpu"),
 ) -> None:
     """Train one run and write results/<suite>/runs/<run_id>.parquet."""
-    from ocean_bench.config import AgentConfig, DataSpec, RolloutConfig, RunSpec, override
+    from ocean_bench.config import AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec, override
     from ocean_bench.profiles import apply_profile
     from ocean_bench.suites import resolve_sources
     from ocean_bench.train import run
@@ -72,6 +74,7 @@ def run_single(
     try:
         spec = RunSpec(
             data=DataSpec(task=task, source=source),
+            dynamics=DynamicsConfig(precision=dynamics_precision),
             agent=AgentConfig(algo=algo, rollout_length=rollout_length, penalty_coef=penalty_coef),
             rollout=RolloutConfig(strategy=rollout, n=n, delta=_number_or(delta, "random", "delta"),
                                   u_T=_number_or(u_t, "mean", "u-t"), selection=selection, estimator=estimator,
@@ -373,9 +376,11 @@ def bench(
     rates = {d: measured_rates(d, seconds) for d in devices}
     labels = {"sac_steps_per_s": "SAC update, steps/s", "combo_steps_per_s": "COMBO update, steps/s",
               "dynamics_steps_per_s": "dynamics training step (7 members), steps/s",
-              "model_rows_per_s": "model step + uncertainty, rows/s (ours: 5 elites; OfflineRL-Kit: all 7)"}
+              "dynamics_bf16_steps_per_s": "  same, bf16 matmuls (opt-in: dynamics.precision)",
+              "model_rows_per_s": "model step + uncertainty, rows/s (ours: 5 elites; OfflineRL-Kit: all 7)",
+              "model_rows_bf16_per_s": "  same, bf16 matmuls (opt-in: rollout.model_precision)"}
     for key, label in labels.items():
-        ref = REFERENCE.get(key)
+        ref = REFERENCE.get(key.replace("_bf16", ""))
         table.add_row(label, *(f"{rates[d][key]:,.0f}" for d in devices), f"{ref:,.0f}" if ref else "",
                       f"{rates['cpu'][key] / ref:.1f}x" if ref else "")
     console.print(table)

@@ -17,6 +17,16 @@ ALGO_DEFAULTS: dict[str, dict] = {
 }
 ROLLOUTS = ("mbpo", "ocean", "noise", "truncation")
 SELECTIONS = ("min", "median", "random")
+PRECISIONS = ("fp32", "bf16")
+#: options added after run ids were first published, with the value that reproduces the runs made
+#: before they existed: at that value they stay out of the hashes, so old run ids and cached
+#: models stay valid. ``section.field`` -> value.
+HASHED_IF_CHANGED = {"dynamics.precision": "fp32"}
+
+
+def drop_unchanged(section: str, d: dict) -> dict:
+    """``d`` (asdict of one config section) without the :data:`HASHED_IF_CHANGED` fields at their value."""
+    return {k: v for k, v in d.items() if HASHED_IF_CHANGED.get(f"{section}.{k}", object()) != v}
 
 
 @dataclass(frozen=True)
@@ -46,6 +56,13 @@ class DynamicsConfig:
     logvar_loss_coef: float = 0.01
     #: one model per task shared by all seeds and variants (the paper's protocol)
     share_across_seeds: bool = True
+    #: matmuls of training in fp32, or in bf16 (opt-in, faster: autocast; loss, gradients'
+    #: accumulation and Adam stay fp32). Rollouts have their own ``rollout.model_precision``.
+    precision: str = "fp32"
+
+    def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise OceanBenchError(f"dynamics precision must be fp32 or bf16, got {self.precision!r}")
 
 
 @dataclass(frozen=True)
@@ -135,7 +152,7 @@ class RolloutConfig:
             raise OceanBenchError(f"u_T must be a number or 'mean', got {self.u_T!r}")
         if self.n < 1:
             raise OceanBenchError(f"n (exploration actions) must be >= 1, got {self.n}")
-        if self.model_precision not in ("fp32", "bf16"):
+        if self.model_precision not in PRECISIONS:
             raise OceanBenchError(f"model_precision must be fp32 or bf16, got {self.model_precision!r}")
         from ocean_bench.dynamics.uncertainty import get_estimator
 
@@ -184,6 +201,8 @@ class RunSpec:
         d = self.to_dict()
         for key in NOT_HASHED:
             d.pop(key)
+        for section in ("data", "dynamics", "agent", "rollout"):
+            d[section] = drop_unchanged(section, d[section])
         blob = json.dumps(d, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 

@@ -29,7 +29,8 @@ def _rate(fn: Callable[[], object], seconds: float, device: str) -> float:
 def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17, act_dim: int = 6
                    ) -> dict[str, float]:
     """Walker2d sizes, batch 256: SAC and COMBO updates/s, dynamics training steps/s (7 members),
-    model rows/s of one step with uncertainty (5 elites, 20,000 rows)."""
+    model rows/s of one step with uncertainty (5 elites, 20,000 rows); the last two also with the
+    opt-in bf16 matmuls (``*_bf16``)."""
     from ocean_bench.agents.combo import COMBO
     from ocean_bench.agents.sac import SAC
     from ocean_bench.config import AgentConfig, DynamicsConfig
@@ -47,10 +48,13 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
     cfg = DynamicsConfig()
     ens = EnsembleDynamics(obs_dim, act_dim, cfg).to(device)
     opt = make_optimizer(ens)
+    ens_bf16 = EnsembleDynamics(obs_dim, act_dim, DynamicsConfig(precision="bf16")).to(device)
+    opt_bf16 = make_optimizer(ens_bf16)
     x = torch.randn(cfg.num_members, b, obs_dim + act_dim, device=device)
     y = torch.randn(cfg.num_members, b, obs_dim + 1, device=device)
 
     model = DynamicsModel(ens, termination_fn("walker2d"))
+    model_bf16 = DynamicsModel(ens, termination_fn("walker2d"), precision="bf16")
     rows = 20_000
     obs, act = torch.randn(rows, obs_dim, device=device), torch.rand(rows, act_dim, device=device)
     member = model.random_members(rows)
@@ -58,7 +62,10 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
         "sac_steps_per_s": _rate(lambda: sac.update(batch), seconds, device),
         "combo_steps_per_s": _rate(lambda: combo.update(batch), seconds, device),
         "dynamics_steps_per_s": _rate(lambda: train_step(ens, opt, x, y), seconds, device),
+        "dynamics_bf16_steps_per_s": _rate(lambda: train_step(ens_bf16, opt_bf16, x, y), seconds, device),
         "model_rows_per_s": rows * _rate(lambda: model.step(obs, act, member, ("max_aleatoric",)), seconds, device),
+        "model_rows_bf16_per_s": rows * _rate(lambda: model_bf16.step(obs, act, member, ("max_aleatoric",)),
+                                              seconds, device),
     }
 
 
@@ -68,7 +75,8 @@ REFERENCE = {"sac_steps_per_s": 95.0, "dynamics_steps_per_s": 62.0, "model_rows_
 
 def estimate_seconds(spec: RunSpec) -> float:
     """Gradient steps at the measured update rate of the run's algorithm (RAMBO: SAC's, plus its
-    adversarial model steps at the dynamics rate) plus the model rows of every refill."""
+    adversarial model steps at the dynamics rate) plus the model rows of every refill (rates of
+    the run's precisions)."""
     from ocean_bench.train import resolved_settings
 
     rates = measured_rates()
@@ -76,8 +84,10 @@ def estimate_seconds(spec: RunSpec) -> float:
     step_rate = rates["combo_steps_per_s"] if spec.agent.algo == "combo" else rates["sac_steps_per_s"]
     seconds = spec.total_steps / step_rate
     if spec.agent.algo == "rambo":
-        seconds += spec.total_steps / spec.agent.adv_update_freq * spec.agent.adv_steps / rates["dynamics_steps_per_s"]
+        dyn_rate = rates["dynamics_bf16_steps_per_s" if spec.dynamics.precision == "bf16" else "dynamics_steps_per_s"]
+        seconds += spec.total_steps / spec.agent.adv_update_freq * spec.agent.adv_steps / dyn_rate
     refills = spec.total_steps / settings["rollout_freq"]
     rows_per_state = spec.rollout.n + 1 if spec.rollout.strategy == "ocean" else 1
     rows = refills * spec.agent.rollout_batch_size * settings["rollout_length"] * rows_per_state
-    return seconds + rows / rates["model_rows_per_s"]
+    row_rate = rates["model_rows_bf16_per_s" if spec.rollout.model_precision == "bf16" else "model_rows_per_s"]
+    return seconds + rows / row_rate

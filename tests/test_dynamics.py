@@ -104,3 +104,49 @@ def test_bf16_model_step_is_close_to_fp32_and_deterministic():
     torch.testing.assert_close(b.uncertainty["max_aleatoric"], a.uncertainty["max_aleatoric"], atol=0.0, rtol=0.05)
     assert not torch.equal(a.next_obs, b.next_obs)  # it is a real change of numerics
     assert torch.equal(b.next_obs, c.next_obs)
+
+
+def test_bf16_training_learns_like_fp32_with_fp32_state():
+    """dynamics.precision = bf16: only the matmuls change; parameters, gradients and the learned
+    model stay fp32, training is deterministic, and the model learns the same linear dynamics."""
+    from dataclasses import replace
+
+    ds = _linear_dataset()
+    bf16_cfg = replace(SMALL, precision="bf16")
+    fp32_model, fp32_rec = train_ensemble(ds, SMALL, seed=0, obs_dim=3, act_dim=2)
+    model, rec = train_ensemble(ds, bf16_cfg, seed=0, obs_dim=3, act_dim=2)
+    again, _ = train_ensemble(ds, bf16_cfg, seed=0, obs_dim=3, act_dim=2)
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), again.state_dict().values()))
+    assert not torch.equal(model.net.out.weight, fp32_model.net.out.weight)
+    assert max(rec["holdout_mse"]) < 0.05, rec  # as in the fp32 test above
+    # and it is no worse than fp32 by more than bf16's rounding of the outputs
+    assert np.mean(rec["holdout_mse"]) < 2 * np.mean(fp32_rec["holdout_mse"]) + 1e-3
+
+
+def test_dynamics_precision_is_validated_and_fp32_keeps_old_hashes():
+    import dataclasses
+
+    import pytest
+
+    from ocean_bench import OceanBenchError
+    from ocean_bench.config import RunSpec
+    from ocean_bench.dynamics.train import dynamics_cache_key
+
+    with pytest.raises(OceanBenchError, match="dynamics precision"):
+        DynamicsConfig(precision="fp16")
+    # the option at fp32 is left out of both hashes (run ids made before it existed stay valid) ...
+    spec = RunSpec()
+    d = spec.to_dict()
+    for key in ("suite", "device", "checkpoint_every"):
+        d.pop(key)
+    d["dynamics"].pop("precision")
+    import hashlib
+    import json
+
+    legacy = hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    assert spec.config_hash == legacy
+    # ... and bf16 changes them
+    bf16 = dataclasses.replace(spec, dynamics=DynamicsConfig(precision="bf16"))
+    assert bf16.config_hash != spec.config_hash
+    assert dynamics_cache_key("f", bf16.dynamics, 0) != dynamics_cache_key("f", spec.dynamics, 0)

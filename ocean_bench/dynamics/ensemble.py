@@ -51,7 +51,8 @@ class EnsembleDynamics(nn.Module):
             x = torch.baddbmm(b, x, w)
             if i < len(layers) - 1:
                 x = F.silu(x)
-        mean, logvar = x.chunk(2, dim=-1)
+        # under bf16 autocast the matmuls ran in bf16; the log-variance bounds are applied in fp32
+        mean, logvar = x.float().chunk(2, dim=-1)
         logvar = self.max_logvar - F.softplus(self.max_logvar - logvar)
         logvar = self.min_logvar + F.softplus(logvar - self.min_logvar)
         return mean, logvar

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from ocean_bench.config import DynamicsConfig
+from ocean_bench.config import DynamicsConfig, drop_unchanged
 from ocean_bench.data.dataset import Dataset, cache_dir
 from ocean_bench.dynamics.ensemble import EnsembleDynamics
 from ocean_bench.locks import file_lock
@@ -27,8 +27,10 @@ def dataset_tensors(ds: Dataset, device: str = "cpu") -> tuple[torch.Tensor, tor
 
 def ensemble_loss(model: EnsembleDynamics, inputs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     """Gaussian NLL (no constant) summed over members, + per-layer weight decay
-    + ``logvar_loss_coef`` * (sum max_logvar - sum min_logvar).  inputs (E, B, in), targets (E, B, out)."""
-    mean, logvar = model(inputs)
+    + ``logvar_loss_coef`` * (sum max_logvar - sum min_logvar).  inputs (E, B, in), targets (E, B, out).
+    ``cfg.precision`` bf16: the ensemble's matmuls in bf16 (autocast), everything after them in fp32."""
+    with torch.autocast(inputs.device.type, dtype=torch.bfloat16, enabled=model.cfg.precision == "bf16"):
+        mean, logvar = model(inputs)
     inv_var = torch.exp(-logvar)
     nll = ((mean - targets).square() * inv_var).mean(dim=(1, 2)) + logvar.mean(dim=(1, 2))
     decay = sum(0.5 * wd * layer.weight.square().sum()
@@ -116,7 +118,7 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
 
 
 def dynamics_cache_key(fingerprint: str, cfg: DynamicsConfig, seed: int) -> str:
-    d = asdict(cfg)
+    d = drop_unchanged("dynamics", asdict(cfg))
     d.pop("share_across_seeds")
     blob = json.dumps({"data": fingerprint, "cfg": d, "seed": seed}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]

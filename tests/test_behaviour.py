@@ -61,6 +61,15 @@ def test_resume_is_exact(tmp_path, monkeypatch):
     assert 130 in scores  # the extra end-of-budget snapshot of the shorter run
     with pytest.raises(OceanBenchError, match="other settings"):
         train_behaviour(_tiny("hopper", 200, seed=1))
+    # a budget below the current step ends the run where it is (nothing trained, budget recorded)
+    train_behaviour(_tiny("hopper", 150))
+    after = torch.load(run_dir("hopper") / "state.pt", weights_only=True)
+    assert after["step"] == 170 and after["total_steps"] == 150
+    assert torch.equal(after["agent"]["log_alpha"], state["agent"]["log_alpha"])
+    from ocean_bench.data.behaviour import read_history
+
+    step, _, _, budget = read_history("hopper")
+    assert step >= budget
 
 
 def test_snapshot_roundtrips_through_fp16_and_weights_only(tmp_path):
@@ -216,3 +225,23 @@ def test_export_without_expert_keeps_expert_kinds_unavailable(shipped, tmp_path,
     for task in ("hopper-expert-v2", "hopper-medium-expert-v2"):
         with pytest.raises(OceanBenchError, match=r"expert\.pt.*train-behaviour hopper"):
             load_builtin(task, 500)
+
+
+def test_expert_is_the_best_stochastic_policy_among_near_best_snapshots(shipped):
+    """expert.pt: of the snapshots within 0.9 x the best deterministic score, the one whose
+    stochastic policy (which samples the expert data) scores best; scores are seeded."""
+    from ocean_bench.data.behaviour import EXPERT_CANDIDATES_WITHIN, choose_expert, read_history, stochastic_score
+
+    rec = json.loads((shipped / "hopper" / "behaviour.json").read_text())
+    _, history, _, _ = read_history("hopper")
+    best = max(h["normalized_mean"] for h in history)
+    cands = rec["expert_candidates"]
+    assert [c["step"] for c in cands] == [h["step"] for h in history
+                                          if h["normalized_mean"] >= EXPERT_CANDIDATES_WITHIN * best]
+    top = max(c["stochastic_normalized"] for c in cands)
+    assert rec["expert"]["stochastic_normalized"] == top
+    assert rec["expert"]["step"] == next(c["step"] for c in cands if c["stochastic_normalized"] == top)
+    entry, again = choose_expert("hopper", history)
+    assert again == cands and entry["step"] == rec["expert"]["step"]
+    snap = history[-1]["snapshot"]
+    assert stochastic_score("hopper", snap, 2) == stochastic_score("hopper", snap, 2)

@@ -18,7 +18,8 @@ Everything a run needs to continue lives in ``cache_dir()/behaviour/<env>/``:
 
 Rerunning :func:`train_behaviour` continues from ``state.pt`` and reaches the same numbers as an
 uninterrupted run (evaluations use their own RNG and do not touch the training streams). A larger
-``total_steps`` extends a finished run. :func:`export_behaviour` selects medium / expert / replay
+``total_steps`` extends a finished run; one at or below the current step ends a run there (its
+record becomes the budget, so the export is ``complete``). :func:`export_behaviour` selects medium / expert / replay
 snapshots and writes the small shipped files (``ocean_bench/behaviour/<env>/``).
 """
 
@@ -226,6 +227,10 @@ def _train(cfg: BehaviourConfig, folder: Path, progress: ProgressFn) -> dict:
     last_ckpt = step
     if step >= cfg.total_steps:
         env.close()
+        if state_path.exists() and st.get("total_steps") != cfg.total_steps:
+            # a budget at or below the current step ends the run here (export then calls it complete)
+            st["total_steps"] = cfg.total_steps
+            _atomic_save(st, state_path)
         return {"step": step, "history": history, "dir": str(folder)}
 
     pool = EnvPool(task)
@@ -353,15 +358,49 @@ def select_snapshots(history: list[dict], start_steps: int, fraction: float = 1 
     return Selection(medium=medium, expert=expert, target=target, replay=replay)
 
 
+#: expert candidates: snapshots whose deterministic score is within this fraction of the best
+EXPERT_CANDIDATES_WITHIN = 0.9
+#: seeded episodes of each candidate's stochastic policy (hopper's falls make 10 too noisy)
+EXPERT_EPISODES = 30
+
+
+def stochastic_score(env: str, snapshot: str, episodes: int = 10, seed: int = 20_000_000) -> dict:
+    """Evaluation of a cached snapshot's *stochastic* policy (the one the datasets are sampled
+    from): ``episodes`` seeded episodes, action noise from a generator seeded with ``seed``."""
+    task = get_task(f"{env}-medium-v2")
+    actor = actor_from_state(load_snapshot(run_dir(env) / "snapshots" / snapshot))
+    g = torch.Generator().manual_seed(seed)
+    return evaluate(lambda o: actor(o, g)[0], task, episodes, seed=seed)
+
+
+def choose_expert(env: str, history: list[dict], within: float = EXPERT_CANDIDATES_WITHIN,
+                  episodes: int = EXPERT_EPISODES) -> tuple[dict, list[dict]]:
+    """The expert snapshot: of those whose deterministic score is at least ``within`` x the best,
+    the one whose stochastic policy scores best (first on ties), since the expert data is sampled
+    from the stochastic policy. Returns (its history entry, [{step, normalized, stochastic_normalized,
+    stochastic_length}] of every candidate)."""
+    best = max(h["normalized_mean"] for h in history)
+    pool = [h for h in history if h["normalized_mean"] >= within * best]
+    scored = []
+    for h in pool:
+        ev = stochastic_score(env, h["snapshot"], episodes)
+        scored.append({"step": h["step"], "normalized": h["normalized_mean"],
+                       "stochastic_normalized": ev["normalized_mean"], "stochastic_length": ev["length_mean"]})
+    top = max(range(len(pool)), key=lambda i: (scored[i]["stochastic_normalized"], -pool[i]["step"]))
+    return pool[top], scored
+
+
 def export_behaviour(env: str, dest: Path | None = None, fraction: float = 1 / 3,
                      replay_snapshots: int = 5, medium_target: float | None = None, expert: bool = True) -> dict:
-    """Write the shipped files of ``env`` (``dest`` default: ``behaviour_dir()``) from the cached run:
+    """Write the shipped files of ``env`` (``dest`` default: ``behaviour_dir()``) from the cached run
+    (medium and medium-replay: :func:`select_snapshots`; expert: :func:`choose_expert`):
     ``<env>/medium.pt``, ``<env>/expert.pt``, ``<env>/replay_<step>.pt`` (fp16 actors) and
     ``<env>/behaviour.json``. Old ``*.pt`` files there are removed first. ``medium_target``: see
     :func:`select_snapshots`. ``expert=False`` ships no ``expert.pt`` (record ``expert``: null), for a
     run that is not at expert level yet: expert and medium-expert then stay unavailable. Returns the record."""
     step, history, identity, budget = read_history(env)
     sel = select_snapshots(history, identity["start_steps"], fraction, replay_snapshots, medium_target)
+    expert_entry, candidates = choose_expert(env, history) if expert else (None, [])
     out = (dest or behaviour_dir()) / env
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("*.pt"):
@@ -376,7 +415,11 @@ def export_behaviour(env: str, dest: Path | None = None, fraction: float = 1 / 3
 
     by_step = {h["step"]: h for h in history}
     medium = ship(sel.medium, "medium.pt")
-    best = ship(sel.expert, "expert.pt") if expert else None
+    best = None
+    if expert:
+        best = ship(expert_entry, "expert.pt")
+        best["stochastic_normalized"] = next(c["stochastic_normalized"] for c in candidates
+                                             if c["step"] == expert_entry["step"])
     replay = []
     for s, n in sel.replay:
         if s is None:
@@ -400,6 +443,10 @@ def export_behaviour(env: str, dest: Path | None = None, fraction: float = 1 / 3
                              "best snapshot so far, and medium is relative to it"),
         "config": identity, "selection_fraction": fraction,
         "medium_target_normalized": sel.target, "medium": medium, "expert": best, "replay": replay,
+        "expert_rule": (f"of the snapshots with a deterministic score >= {EXPERT_CANDIDATES_WITHIN:g} x the best, the "
+                        f"one whose stochastic policy (which samples the data) scores best over {EXPERT_EPISODES} "
+                        "seeded episodes"),
+        "expert_candidates": candidates,
         "best_so_far": {"step": sel.expert["step"], "normalized": sel.expert["normalized_mean"]},
         "replay_note": ("medium-replay = seeded rollouts of these snapshots' stochastic policies for the env "
                         "steps each covers (uniform actions for the warm-up): distributionally like the "

@@ -201,7 +201,7 @@ class RunSpec:
         d = self.to_dict()
         for key in NOT_HASHED:
             d.pop(key)
-        for section in ("data", "dynamics", "agent", "rollout"):
+        for section in {key.split(".")[0] for key in HASHED_IF_CHANGED}:
             d[section] = drop_unchanged(section, d[section])
         blob = json.dumps(d, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]

@@ -130,7 +130,7 @@ def test_dynamics_precision_is_validated_and_fp32_keeps_old_hashes():
     import pytest
 
     from ocean_bench import OceanBenchError
-    from ocean_bench.config import RunSpec
+    from ocean_bench.config import NOT_HASHED, RunSpec
     from ocean_bench.dynamics.train import dynamics_cache_key
 
     with pytest.raises(OceanBenchError, match="dynamics precision"):
@@ -138,7 +138,7 @@ def test_dynamics_precision_is_validated_and_fp32_keeps_old_hashes():
     # the option at fp32 is left out of both hashes (run ids made before it existed stay valid) ...
     spec = RunSpec()
     d = spec.to_dict()
-    for key in ("suite", "device", "checkpoint_every"):
+    for key in NOT_HASHED:
         d.pop(key)
     d["dynamics"].pop("precision")
     import hashlib

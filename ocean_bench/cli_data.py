@@ -215,8 +215,14 @@ def data_generate(
     task: str = typer.Argument(..., help="D4RL task name (e.g. hopper-medium-replay-v2), or 'all' for all 15."),
     size: int = typer.Option(None, help="Transitions (whole episodes for policy data; default: the full size)."),
     seed: int = typer.Option(0, help="Generation seed."),
+    record_fingerprint: bool = typer.Option(
+        False, "--record-fingerprint",
+        help="Maintainers: store each dataset's fingerprint in the shipped record (behaviour/fingerprints.json), "
+             "which later generations are checked against."),
 ) -> None:
-    """Generate (or find in the cache) built-in datasets and print each one's measured normalized score."""
+    """Generate (or find in the cache) built-in datasets and print each one's measured normalized score
+    and fingerprint, and whether that fingerprint is the recorded one."""
+    from ocean_bench.data import builtin
     from ocean_bench.data.builtin import builtin_path, load_builtin
     from ocean_bench.data.policy_data import default_size
     from ocean_bench.data.tasks import all_task_names, builtin_missing, get_task
@@ -236,17 +242,22 @@ def data_generate(
             continue
         try:
             info = get_task(name)
-            cached = builtin_path(name, size, seed).exists()
+            path = builtin_path(name, size, seed)
+            cached = path.exists()
             total = size or (1_000_000 if info.kind == "random" else default_size(name))
             bar, advance = _step_progress(total, name)
             with bar:
                 ds = load_builtin(name, size, seed, progress=advance)
+            if record_fingerprint:
+                builtin.record_fingerprint(path, ds)
+            recorded = builtin.recorded_fingerprints().get(path.name)
         except OceanBenchError as exc:
             _fail(exc)
+        status = builtin.FINGERPRINT_STATUS[None if recorded is None else recorded["fingerprint"] == ds.fingerprint]
         scores = info.normalize(ds.episode_returns())
         console.print(f"{name}: {'cached' if cached else 'generated'}  {len(ds):,} transitions  "
-                      f"{len(scores):,} episodes  normalized score {scores.mean():.1f}  fingerprint {ds.fingerprint}",
-                      highlight=False, soft_wrap=True)
+                      f"{len(scores):,} episodes  normalized score {scores.mean():.1f}  fingerprint {ds.fingerprint} "
+                      f"({'recorded now' if record_fingerprint else status})", highlight=False, soft_wrap=True)
     if skipped:
         err_console.print(f"{skipped} of {len(tasks)} skipped: their behaviour snapshots are not shipped",
                           highlight=False)
@@ -308,9 +319,10 @@ def _export(env: str, dest: Path | None = None, fraction: float = 1 / 3, replay_
     except OceanBenchError as exc:
         _fail(exc)
     m, e = rec["medium"], rec["expert"]
-    console.print(f"{env}: medium = step {m['step']:,} (normalized {m['normalized']:.1f}; target "
-                  f"{rec['medium_target_normalized']:.1f}), "
-                  + (f"expert = step {e['step']:,} (normalized {e['normalized']:.1f})" if e else "no expert shipped")
+    console.print(f"{env}: medium = step {m['step']:,} (stochastic {m['stochastic_normalized']:.1f}, target "
+                  f"{rec['medium_target_normalized']:.1f}; deterministic {m['normalized']:.1f}), "
+                  + (f"expert = step {e['step']:,} (stochastic {e['stochastic_normalized']:.1f}; deterministic "
+                     f"{e['normalized']:.1f})" if e else "no expert shipped")
                   + f", medium-replay = {sum(s['steps'] for s in rec['replay']):,} steps in "
                   f"{len(rec['replay'])} segments", highlight=False, soft_wrap=True)
 
@@ -319,10 +331,11 @@ def _export(env: str, dest: Path | None = None, fraction: float = 1 / 3, replay_
 def data_export_behaviour(
     env: str = typer.Argument(..., help="halfcheetah | hopper | walker2d."),
     dest: Path = typer.Option(None, help="Root folder (default: the package's ocean_bench/behaviour)."),
-    fraction: float = typer.Option(1 / 3, help="medium = first snapshot reaching this fraction of the expert's score."),
+    fraction: float = typer.Option(1 / 3, help="medium = first snapshot whose stochastic policy reaches this "
+                                               "fraction of the expert's stochastic score."),
     replay_snapshots: int = typer.Option(5, help="Snapshots medium-replay is rolled out with (medium included)."),
-    medium_target: float = typer.Option(None, help="Normalized score medium must reach, instead of the fraction "
-                                                   "of the best (e.g. 33.3 = 1/3 of D4RL's expert before a run ends)."),
+    medium_target: float = typer.Option(None, help="Normalized score medium's stochastic policy must reach, instead "
+                                                   "of the fraction (e.g. 33.3 = 1/3 of D4RL's expert)."),
     expert: bool = typer.Option(True, help="Ship the best snapshot as expert (--no-expert while it is not one yet)."),
 ) -> None:
     """Select medium / expert / replay snapshots of the cached run and write the small shipped files."""

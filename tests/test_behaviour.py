@@ -12,7 +12,14 @@ from ocean_bench import OceanBenchError
 from ocean_bench.agents.sac import TanhGaussianActor
 from ocean_bench.cli import app
 from ocean_bench.config import AgentConfig
-from ocean_bench.data.behaviour import BehaviourConfig, export_behaviour, run_dir, select_snapshots, train_behaviour
+from ocean_bench.data.behaviour import (
+    BehaviourConfig,
+    export_behaviour,
+    first_reaching,
+    replay_segments,
+    run_dir,
+    train_behaviour,
+)
 from ocean_bench.data.builtin import builtin_path, load_builtin
 from ocean_bench.data.dataset import FIELDS
 from ocean_bench.data.policy_data import generate_policy_data, policy_key
@@ -91,17 +98,32 @@ def test_snapshot_roundtrips_through_fp16_and_weights_only(tmp_path):
         load_snapshot(tmp_path / "bad.pt")
 
 
-def test_select_snapshots_follows_d4rl_recipe():
-    hist = [{"step": s, "normalized_mean": v} for s, v in
-            [(10, 2.0), (20, 10.0), (30, 40.0), (40, 35.0), (50, 90.0), (60, 120.0), (70, 100.0)]]
-    sel = select_snapshots(hist, start_steps=5, replay_snapshots=2)
-    assert sel.expert["step"] == 60 and sel.target == pytest.approx(40.0)
-    assert sel.medium["step"] == 30
-    assert sel.replay == [(None, 5), (10, 5), (30, 20)]
-    assert sum(n for _, n in sel.replay) == sel.medium["step"]
-    assert select_snapshots(hist, start_steps=5, target=50.0).medium["step"] == 50
-    with pytest.raises(OceanBenchError, match="train longer"):
-        select_snapshots(hist, start_steps=5, target=500.0)
+def test_replay_segments_follow_d4rl_recipe():
+    hist = [{"step": s} for s in (10, 20, 30, 40, 50)]
+    assert replay_segments(hist, start_steps=5, medium_step=30, replay_snapshots=2) == [(None, 5), (10, 5), (30, 20)]
+    segs = replay_segments(hist, start_steps=5, medium_step=50, replay_snapshots=3)
+    assert segs == [(None, 5), (10, 5), (30, 20), (50, 20)]
+    assert sum(n for _, n in segs) == 50
+    assert replay_segments(hist, start_steps=15, medium_step=10) == [(None, 10)]  # medium before training began
+    with pytest.raises(OceanBenchError, match="step 35"):
+        replay_segments(hist, start_steps=5, medium_step=35)
+
+
+def test_first_reaching_scores_lazily_in_training_order():
+    hist = [{"step": s, "normalized_mean": d} for s, d in [(10, 5.0), (20, 50.0), (30, 20.0), (40, 60.0)]]
+    stoch = {10: 1.0, 20: 9.0, 30: 15.0, 40: 30.0}  # the stochastic score, not the deterministic one, decides
+    calls = []
+
+    def score(h):
+        calls.append(h["step"])
+        return {"normalized_mean": stoch[h["step"]], "length_mean": 1000.0}
+
+    entry, scanned = first_reaching(hist, 12.0, score)
+    assert entry["step"] == 30 and calls == [10, 20, 30]
+    assert [c["stochastic_normalized"] for c in scanned] == [1.0, 9.0, 15.0]
+    assert scanned[1]["normalized"] == 50.0
+    with pytest.raises(OceanBenchError, match=r"target 31\.0 \(best 30\.0 at step 40\); train longer"):
+        first_reaching(hist, 31.0, score)
 
 
 @pytest.fixture(scope="module")
@@ -201,7 +223,11 @@ def test_cli_generate_and_list_show_all_builtin_sets(shipped, monkeypatch):
     res = CliRunner().invoke(app, ["data", "generate", "hopper-medium-v2", "--size", "1500"])
     assert res.exit_code == 0, res.output
     ds = load_builtin("hopper-medium-v2", 1500)
-    assert f"{len(ds):,} transitions" in res.stdout and ds.fingerprint in res.stdout
+    assert f"{len(ds):,} transitions" in res.stdout and f"{ds.fingerprint} (no record)" in res.stdout
+    for flags, status in ((["--record-fingerprint"], "recorded now"), ([], "as recorded")):
+        res = CliRunner().invoke(app, ["data", "generate", "hopper-medium-v2", "--size", "1500", *flags])
+        assert res.exit_code == 0 and f"cached  {len(ds):,} transitions" in res.stdout, res.output
+        assert f"{ds.fingerprint} ({status})" in res.stdout
     path = builtin_path("hopper-medium-v2", 1500)  # a copy made "from older snapshots" shows as stale
     old = path.with_name(path.name.replace(f"-p{policy_key('hopper-medium-v2')}", "-p00000000"))
     shutil.copyfile(path, old)
@@ -245,3 +271,21 @@ def test_expert_is_the_best_stochastic_policy_among_near_best_snapshots(shipped)
     assert again == cands and entry["step"] == rec["expert"]["step"]
     snap = history[-1]["snapshot"]
     assert stochastic_score("hopper", snap, 2) == stochastic_score("hopper", snap, 2)
+
+
+def test_medium_is_the_first_snapshot_whose_stochastic_policy_reaches_a_third_of_the_expert(shipped):
+    from ocean_bench.data.behaviour import STOCHASTIC_EPISODES, read_history, stochastic_score
+
+    for env in ("hopper", "halfcheetah"):
+        rec = json.loads((shipped / env / "behaviour.json").read_text())
+        target = rec["medium_target_normalized"]
+        ref = rec["expert"]["stochastic_normalized"]
+        assert target == pytest.approx(min(ref / 3, ref))
+        scan = rec["medium_scan"]
+        _, history, _, _ = read_history(env)
+        assert [c["step"] for c in scan] == [h["step"] for h in history][:len(scan)]  # training order, from the start
+        assert scan[-1]["step"] == rec["medium"]["step"] and scan[-1]["stochastic_normalized"] >= target
+        assert all(c["stochastic_normalized"] < target for c in scan[:-1])
+        assert rec["medium"]["stochastic_normalized"] == scan[-1]["stochastic_normalized"]
+        snap = next(h["snapshot"] for h in history if h["step"] == rec["medium"]["step"])
+        assert stochastic_score(env, snap, STOCHASTIC_EPISODES)["normalized_mean"] == scan[-1]["stochastic_normalized"]

@@ -46,6 +46,42 @@ def test_corrupt_cache_is_a_clear_error():
     path.unlink()
 
 
+def test_cached_file_whose_data_changed_is_a_clear_error():
+    """The npz stores its fingerprint: an edited array that still unzips fine is caught on load."""
+    load_builtin("hopper-random-v2", 1100, seed=9)
+    path = cache_dir() / "datasets" / "builtin-hopper-random-v2-n1100-s9.npz"
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["rewards"][5] += 1.0
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+    with pytest.raises(OceanBenchError, match=r"unreadable .*fingerprint .* not the " + str(arrays["fingerprint"])):
+        load_builtin("hopper-random-v2", 1100, seed=9)
+    path.unlink()
+
+
+def test_generation_is_checked_against_the_recorded_fingerprint(tmp_path, monkeypatch, capsys):
+    from ocean_bench.data.builtin import builtin_path, check_fingerprint, record_fingerprint, recorded_fingerprints
+
+    monkeypatch.setenv("OCEAN_BENCH_BEHAVIOUR_DIR", str(tmp_path / "ship"))
+    monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path / "a"))
+    task, path = "walker2d-random-v2", builtin_path("walker2d-random-v2", 1300, seed=2)
+    ds = load_builtin(task, 1300, seed=2)
+    assert "(no record)" in capsys.readouterr().err
+    entry = record_fingerprint(path, ds)
+    assert entry["fingerprint"] == ds.fingerprint and entry["transitions"] == 1300
+    assert recorded_fingerprints() == {path.name: entry}
+    monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path / "b"))  # a fresh machine regenerates it
+    again = load_builtin(task, 1300, seed=2)
+    assert again.fingerprint == ds.fingerprint and "(as recorded)" in capsys.readouterr().err
+    other = generate_random(task, 1300, seed=3)
+    assert check_fingerprint(path, other) is False
+    assert f"has fingerprint {other.fingerprint}, not the recorded {ds.fingerprint}" in capsys.readouterr().err
+    (tmp_path / "ship" / "fingerprints.json").write_text('{"x": 1}')
+    with pytest.raises(OceanBenchError, match=r"fingerprints\.json is malformed"):
+        recorded_fingerprints()
+
+
 def test_task_names_and_normalization():
     t = get_task("walker2d-medium-replay-v2")
     assert (t.env, t.kind, t.gym_id, t.obs_dim, t.act_dim) == ("walker2d", "medium-replay", "Walker2d-v5", 17, 6)

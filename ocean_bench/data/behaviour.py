@@ -317,51 +317,50 @@ def read_history(env: str) -> tuple[int, list[dict], dict, int]:
     return st["step"], st["history"], json.loads(st["identity"]), st.get("total_steps", st["step"])
 
 
-@dataclass(frozen=True)
-class Selection:
-    """Which snapshots make the datasets. ``replay``: [(snapshot step or None for uniform actions,
-    env steps it covers)] in training order; the last entry's snapshot is medium's."""
-
-    medium: dict
-    expert: dict
-    target: float
-    replay: list[tuple[int | None, int]]
-
-
-def select_snapshots(history: list[dict], start_steps: int, fraction: float = 1 / 3,
-                     replay_snapshots: int = 5, target: float | None = None) -> Selection:
-    """D4RL's recipe on an evaluation history (normalized scores of the deterministic policy):
-    expert = the best snapshot (first on ties); medium = the first snapshot whose score reaches
-    ``fraction`` of the expert's; medium-replay = the training stream up to medium's step, i.e.
-    ``start_steps`` uniform-random steps, then ``replay_snapshots`` snapshots (evenly spaced among
-    those up to medium, medium last), each standing for the env steps since the previous one.
-    ``target`` (normalized score) replaces ``fraction`` x the expert's, e.g. before a run has ended."""
-    if not history:
-        raise OceanBenchError("no evaluated snapshot yet; train longer")
-    expert = max(history, key=lambda h: (h["normalized_mean"], -h["step"]))
-    target = fraction * expert["normalized_mean"] if target is None else target
-    medium = next((h for h in history if h["normalized_mean"] >= target), None)
-    if medium is None:
-        raise OceanBenchError(f"no snapshot reaches the medium target {target:.1f} (best "
-                              f"{expert['normalized_mean']:.1f} at step {expert['step']}); train longer")
-    upto = [h for h in history if h["step"] <= medium["step"] and h["step"] > start_steps]
-    if not upto or upto[-1]["step"] != medium["step"]:
-        upto.append(medium)
+def replay_segments(history: list[dict], start_steps: int, medium_step: int,
+                    replay_snapshots: int = 5) -> list[tuple[int | None, int]]:
+    """D4RL's medium-replay as segments of the training stream up to medium's step:
+    [(snapshot step, or None for uniform actions, env steps it covers)] in training order. First
+    ``start_steps`` uniform-random steps, then ``replay_snapshots`` snapshots evenly spaced among
+    those up to medium (medium last), each standing for the env steps since the previous one."""
+    by_step = {h["step"]: h for h in history}
+    if medium_step not in by_step:
+        raise OceanBenchError(f"step {medium_step} is not an evaluated snapshot")
+    upto = [h for h in history if start_steps < h["step"] <= medium_step]
+    if not upto:
+        upto = [by_step[medium_step]]
     picks = sorted({int(round(x)) for x in np.linspace(0, len(upto) - 1, min(replay_snapshots, len(upto)))})
-    replay: list[tuple[int | None, int]] = [(None, min(start_steps, medium["step"]))]
+    replay: list[tuple[int | None, int]] = [(None, min(start_steps, medium_step))]
     prev = replay[0][1]
     for i in picks:
         s = upto[i]["step"]
         if s > prev:
             replay.append((s, s - prev))
             prev = s
-    return Selection(medium=medium, expert=expert, target=target, replay=replay)
+    return replay
+
+
+def first_reaching(history: list[dict], target: float, score) -> tuple[dict, list[dict]]:
+    """The first snapshot of ``history`` (training order) with ``score(entry) >= target``, scoring
+    lazily up to it. Returns (its entry, [{step, normalized, stochastic_normalized, stochastic_length}]
+    of every snapshot scored); ``score`` returns an evaluation dict."""
+    scanned = []
+    for h in history:
+        ev = score(h)
+        scanned.append({"step": h["step"], "normalized": h["normalized_mean"],
+                        "stochastic_normalized": ev["normalized_mean"], "stochastic_length": ev["length_mean"]})
+        if ev["normalized_mean"] >= target:
+            return h, scanned
+    best = max(scanned, key=lambda c: c["stochastic_normalized"])
+    raise OceanBenchError(f"no snapshot's stochastic policy reaches the medium target {target:.1f} (best "
+                          f"{best['stochastic_normalized']:.1f} at step {best['step']}); train longer")
 
 
 #: expert candidates: snapshots whose deterministic score is within this fraction of the best
 EXPERT_CANDIDATES_WITHIN = 0.9
-#: seeded episodes of each candidate's stochastic policy (hopper's falls make 10 too noisy)
-EXPERT_EPISODES = 30
+#: seeded episodes of a snapshot's stochastic policy when choosing medium and expert (hopper's
+#: falls make 10 too noisy)
+STOCHASTIC_EPISODES = 30
 
 
 def stochastic_score(env: str, snapshot: str, episodes: int = 10, seed: int = 20_000_000) -> dict:
@@ -374,7 +373,7 @@ def stochastic_score(env: str, snapshot: str, episodes: int = 10, seed: int = 20
 
 
 def choose_expert(env: str, history: list[dict], within: float = EXPERT_CANDIDATES_WITHIN,
-                  episodes: int = EXPERT_EPISODES) -> tuple[dict, list[dict]]:
+                  episodes: int = STOCHASTIC_EPISODES) -> tuple[dict, list[dict]]:
     """The expert snapshot: of those whose deterministic score is at least ``within`` x the best,
     the one whose stochastic policy scores best (first on ties), since the expert data is sampled
     from the stochastic policy. Returns (its history entry, [{step, normalized, stochastic_normalized,
@@ -390,17 +389,31 @@ def choose_expert(env: str, history: list[dict], within: float = EXPERT_CANDIDAT
     return pool[top], scored
 
 
+def choose_medium(env: str, history: list[dict], target: float,
+                  episodes: int = STOCHASTIC_EPISODES) -> tuple[dict, list[dict]]:
+    """The medium snapshot: the first (in training order) whose stochastic policy scores at least
+    ``target`` over ``episodes`` seeded episodes. Returns (its entry, the scanned snapshots' scores)."""
+    return first_reaching(history, target, lambda h: stochastic_score(env, h["snapshot"], episodes))
+
+
 def export_behaviour(env: str, dest: Path | None = None, fraction: float = 1 / 3,
                      replay_snapshots: int = 5, medium_target: float | None = None, expert: bool = True) -> dict:
-    """Write the shipped files of ``env`` (``dest`` default: ``behaviour_dir()``) from the cached run
-    (medium and medium-replay: :func:`select_snapshots`; expert: :func:`choose_expert`):
-    ``<env>/medium.pt``, ``<env>/expert.pt``, ``<env>/replay_<step>.pt`` (fp16 actors) and
-    ``<env>/behaviour.json``. Old ``*.pt`` files there are removed first. ``medium_target``: see
-    :func:`select_snapshots`. ``expert=False`` ships no ``expert.pt`` (record ``expert``: null), for a
-    run that is not at expert level yet: expert and medium-expert then stay unavailable. Returns the record."""
+    """Write the shipped files of ``env`` (``dest`` default: ``behaviour_dir()``) from the cached run:
+    expert by :func:`choose_expert`; medium by :func:`choose_medium` with the target ``fraction`` x the
+    expert's stochastic score (or ``medium_target``, a normalized score); medium-replay by
+    :func:`replay_segments`. Files: ``<env>/medium.pt``, ``<env>/expert.pt``, ``<env>/replay_<step>.pt``
+    (fp16 actors) and ``<env>/behaviour.json``; old ``*.pt`` files there are removed first.
+    ``expert=False`` ships no ``expert.pt`` (record ``expert``: null), for a run that is not at expert
+    level yet: expert and medium-expert then stay unavailable. Returns the record."""
     step, history, identity, budget = read_history(env)
-    sel = select_snapshots(history, identity["start_steps"], fraction, replay_snapshots, medium_target)
-    expert_entry, candidates = choose_expert(env, history) if expert else (None, [])
+    if not history:
+        raise OceanBenchError(f"no evaluated snapshot of {env} yet; train longer")
+    expert_entry, candidates = choose_expert(env, history)
+    expert_stochastic = next(c["stochastic_normalized"] for c in candidates if c["step"] == expert_entry["step"])
+    # min(): a run whose best score is still negative (halfcheetah early on) gets the expert itself as the bar
+    target = min(fraction * expert_stochastic, expert_stochastic) if medium_target is None else medium_target
+    medium_entry, scanned = choose_medium(env, history, target)
+    segments = replay_segments(history, identity["start_steps"], medium_entry["step"], replay_snapshots)
     out = (dest or behaviour_dir()) / env
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("*.pt"):
@@ -414,17 +427,17 @@ def export_behaviour(env: str, dest: Path | None = None, fraction: float = 1 / 3
                 "normalized_std": h["normalized_std"], "return_mean": h["return_mean"]}
 
     by_step = {h["step"]: h for h in history}
-    medium = ship(sel.medium, "medium.pt")
+    medium = ship(medium_entry, "medium.pt")
+    medium["stochastic_normalized"] = scanned[-1]["stochastic_normalized"]
     best = None
     if expert:
         best = ship(expert_entry, "expert.pt")
-        best["stochastic_normalized"] = next(c["stochastic_normalized"] for c in candidates
-                                             if c["step"] == expert_entry["step"])
+        best["stochastic_normalized"] = expert_stochastic
     replay = []
-    for s, n in sel.replay:
+    for s, n in segments:
         if s is None:
             replay.append({"policy": "uniform", "steps": n, "snapshot_step": None})
-        elif s == sel.medium["step"]:
+        elif s == medium_entry["step"]:
             replay.append({"policy": "medium.pt", "steps": n, "snapshot_step": s,
                            "normalized": by_step[s]["normalized_mean"]})
         else:
@@ -434,20 +447,22 @@ def export_behaviour(env: str, dest: Path | None = None, fraction: float = 1 / 3
                            "normalized": by_step[s]["normalized_mean"]})
     import gymnasium
 
+    top = max(history, key=lambda h: (h["normalized_mean"], -h["step"]))
     record = {
         "env": env, "gym_id": get_task(f"{env}-medium-v2").gym_id, "seed": identity["seed"],
         "steps_trained": step, "step_budget": budget, "complete": step >= budget,
-        "medium_rule": (f"first snapshot reaching {fraction:.3g} x the best snapshot's score" if medium_target is None
-                        else f"first snapshot reaching the given target {medium_target:g}"),
         "provisional_note": ("" if step >= budget else "exported before the step budget was reached: expert is the "
                              "best snapshot so far, and medium is relative to it"),
         "config": identity, "selection_fraction": fraction,
-        "medium_target_normalized": sel.target, "medium": medium, "expert": best, "replay": replay,
         "expert_rule": (f"of the snapshots with a deterministic score >= {EXPERT_CANDIDATES_WITHIN:g} x the best, the "
-                        f"one whose stochastic policy (which samples the data) scores best over {EXPERT_EPISODES} "
+                        f"one whose stochastic policy (which samples the data) scores best over {STOCHASTIC_EPISODES} "
                         "seeded episodes"),
-        "expert_candidates": candidates,
-        "best_so_far": {"step": sel.expert["step"], "normalized": sel.expert["normalized_mean"]},
+        "medium_rule": ((f"first snapshot whose stochastic policy scores >= {fraction:.3g} x the expert's stochastic "
+                         f"score over {STOCHASTIC_EPISODES} seeded episodes") if medium_target is None
+                        else f"first snapshot whose stochastic policy scores >= the given target {medium_target:g}"),
+        "medium_target_normalized": target, "medium": medium, "expert": best, "replay": replay,
+        "expert_candidates": candidates, "medium_scan": scanned,
+        "best_so_far": {"step": top["step"], "normalized": top["normalized_mean"]},
         "replay_note": ("medium-replay = seeded rollouts of these snapshots' stochastic policies for the env "
                         "steps each covers (uniform actions for the warm-up): distributionally like the "
                         "training replay buffer up to the medium point (D4RL's medium-replay), not bit-equal to it"),

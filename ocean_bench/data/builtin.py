@@ -10,6 +10,8 @@ snapshots (:mod:`ocean_bench.data.policy_data`); medium-expert is medium + exper
 
 from __future__ import annotations
 
+import json
+import os
 import sys
 from pathlib import Path
 
@@ -76,9 +78,76 @@ def builtin_path(task: str, size: int | None = None, seed: int = 0) -> Path:
     return folder / f"builtin-{task}-n{size or default_size(task)}-s{seed}-p{policy_key(task)}.npz"
 
 
+#: recorded fingerprints of generated built-in datasets, in the shipped behaviour folder
+FINGERPRINTS = "fingerprints.json"
+
+
+def recorded_fingerprints() -> dict[str, dict]:
+    """{cache file name: {fingerprint, transitions, episodes, normalized, versions}} as shipped
+    (empty when there is no record). The name carries task, size, seed and the snapshots' hash."""
+    from ocean_bench.data.snapshots import behaviour_dir
+
+    path = behaviour_dir() / FINGERPRINTS
+    if not path.exists():
+        return {}
+    try:
+        rec = json.loads(path.read_text())
+        if not isinstance(rec, dict) or not all(isinstance(v, dict) and "fingerprint" in v for v in rec.values()):
+            raise ValueError("expected {file name: {fingerprint: ...}}")
+    except ValueError as exc:
+        raise OceanBenchError(f"fingerprint record {path} is malformed ({exc})") from exc
+    return rec
+
+
+def _versions() -> dict[str, str]:
+    import mujoco
+    import torch
+
+    return {"numpy": np.__version__, "torch": torch.__version__, "mujoco": mujoco.__version__}
+
+
+def record_fingerprint(path: Path, ds: Dataset) -> dict:
+    """Store ``ds``'s fingerprint (and size, score, library versions) under ``path``'s name in the
+    shipped record, so that later generations are checked against it. Returns the entry."""
+    from ocean_bench.data.snapshots import behaviour_dir
+
+    scores = get_task(ds.task).normalize(ds.episode_returns())
+    entry = {"fingerprint": ds.fingerprint, "transitions": len(ds), "episodes": len(scores),
+             "normalized": round(float(scores.mean()), 2), "versions": _versions()}
+    rec = {**recorded_fingerprints(), path.name: entry}
+    out = behaviour_dir() / FINGERPRINTS
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(dict(sorted(rec.items())), indent=1) + "\n")
+    os.replace(tmp, out)
+    return entry
+
+
+#: how :func:`check_fingerprint`'s answer is shown
+FINGERPRINT_STATUS = {True: "as recorded", False: "NOT as recorded", None: "no record"}
+
+
+def check_fingerprint(path: Path, ds: Dataset) -> bool | None:
+    """Compare a generated dataset with the recorded fingerprint for ``path``'s name: True (same
+    data as recorded), None (nothing recorded), or False after a warning on stderr naming both
+    fingerprints and the library versions (another platform or library version can change the
+    floats; the data are then not the recorded ones)."""
+    expected = recorded_fingerprints().get(path.name)
+    if expected is None:
+        return None
+    if ds.fingerprint == expected["fingerprint"]:
+        return True
+    print(f"warning: built-in {ds.task} ({path.name}) has fingerprint {ds.fingerprint}, not the recorded "
+          f"{expected['fingerprint']} (recorded with {expected.get('versions')}, here {_versions()}): these are "
+          "not the recorded data, so scores on them are not comparable with runs on the recorded data",
+          file=sys.stderr)
+    return False
+
+
 def load_builtin(task: str, size: int | None = None, seed: int = 0, progress=None) -> Dataset:
     """The built-in dataset for ``task`` with ``size`` transitions (None: the full size), from cache
-    or generated. medium-expert of ``size`` is medium of ``size // 2`` then expert of the rest."""
+    or generated; a generated one is checked against the recorded fingerprint (:func:`check_fingerprint`).
+    medium-expert of ``size`` is medium of ``size // 2`` then expert of the rest."""
     info = get_task(task)
     path = builtin_path(task, size, seed)
     with file_lock(path):  # concurrent runs wait for the first to generate it
@@ -96,9 +165,11 @@ def load_builtin(task: str, size: int | None = None, seed: int = 0, progress=Non
 
             ds = generate_policy_data(task, size, seed, progress=progress)
         ds.save_npz(path)
+    verified = FINGERPRINT_STATUS[check_fingerprint(path, ds)]
     scores = info.normalize(ds.episode_returns())
     print(f"built-in {task}: generated {len(ds):,} transitions, {len(scores):,} episodes, normalized score "
-          f"{scores.mean():.1f} (ocean-bench's own data, not D4RL) -> {path}", file=sys.stderr)
+          f"{scores.mean():.1f} (ocean-bench's own data, not D4RL), fingerprint {ds.fingerprint} ({verified}) "
+          f"-> {path}", file=sys.stderr)
     return ds
 
 

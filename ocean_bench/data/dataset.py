@@ -69,14 +69,19 @@ class Dataset:
         return csum[ends + 1] - csum[starts]
 
     def save_npz(self, path: Path) -> None:
-        """Write atomically (temp file, then rename)."""
+        """Write the fields and their fingerprint atomically (temp file, then rename)."""
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + f".tmp{os.getpid()}")
         with open(tmp, "wb") as fh:
-            np.savez(fh, **{name: getattr(self, name) for name in FIELDS})
+            np.savez(fh, fingerprint=np.array(self.fingerprint), **{name: getattr(self, name) for name in FIELDS})
         os.replace(tmp, path)
 
     @classmethod
     def load_npz(cls, path: Path, task: str, source: str) -> Dataset:
+        """Read a :meth:`save_npz` file; ValueError when its data no longer match the stored fingerprint."""
         with np.load(path, allow_pickle=False) as z:
-            return cls(task=task, source=source, **{name: z[name] for name in FIELDS})
+            ds = cls(task=task, source=source, **{name: z[name] for name in FIELDS})
+            stored = str(z["fingerprint"]) if "fingerprint" in z.files else None
+        if stored is not None and ds.fingerprint != stored:
+            raise ValueError(f"its data have fingerprint {ds.fingerprint}, not the {stored} it was saved with")
+        return ds

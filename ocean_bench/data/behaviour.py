@@ -340,6 +340,12 @@ def replay_segments(history: list[dict], start_steps: int, medium_step: int,
     return replay
 
 
+def _scored(h: dict, ev: dict) -> dict:
+    """The record of one scored snapshot: its deterministic and stochastic scores."""
+    return {"step": h["step"], "normalized": h["normalized_mean"],
+            "stochastic_normalized": ev["normalized_mean"], "stochastic_length": ev["length_mean"]}
+
+
 def first_reaching(history: list[dict], target: float, score) -> tuple[dict, list[dict]]:
     """The first snapshot of ``history`` (training order) with ``score(entry) >= target``, scoring
     lazily up to it. Returns (its entry, [{step, normalized, stochastic_normalized, stochastic_length}]
@@ -347,8 +353,7 @@ def first_reaching(history: list[dict], target: float, score) -> tuple[dict, lis
     scanned = []
     for h in history:
         ev = score(h)
-        scanned.append({"step": h["step"], "normalized": h["normalized_mean"],
-                        "stochastic_normalized": ev["normalized_mean"], "stochastic_length": ev["length_mean"]})
+        scanned.append(_scored(h, ev))
         if ev["normalized_mean"] >= target:
             return h, scanned
     best = max(scanned, key=lambda c: c["stochastic_normalized"])
@@ -382,9 +387,7 @@ def choose_expert(env: str, history: list[dict], within: float = EXPERT_CANDIDAT
     pool = [h for h in history if h["normalized_mean"] >= within * best]
     scored = []
     for h in pool:
-        ev = stochastic_score(env, h["snapshot"], episodes)
-        scored.append({"step": h["step"], "normalized": h["normalized_mean"],
-                       "stochastic_normalized": ev["normalized_mean"], "stochastic_length": ev["length_mean"]})
+        scored.append(_scored(h, stochastic_score(env, h["snapshot"], episodes)))
     top = max(range(len(pool)), key=lambda i: (scored[i]["stochastic_normalized"], -pool[i]["step"]))
     return pool[top], scored
 

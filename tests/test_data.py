@@ -101,3 +101,21 @@ def test_builtin_policy_kind_without_shipped_snapshots_is_clear(tmp_path, monkey
     monkeypatch.setenv("OCEAN_BENCH_BEHAVIOUR_DIR", str(tmp_path))
     with pytest.raises(OceanBenchError, match="train-behaviour hopper"):
         load_builtin("hopper-expert-v2", 100)
+
+
+def test_every_shipped_builtin_set_has_a_recorded_fingerprint(monkeypatch):
+    """The package's record is kept in step with its snapshots: each full-size set that the shipped
+    behaviour files can generate (random: every env with files) has a fingerprint under its current
+    cache name (which changes with the snapshots), so a re-export without re-recording fails here."""
+    from ocean_bench.data.builtin import builtin_path, recorded_fingerprints
+    from ocean_bench.data.snapshots import behaviour_dir
+    from ocean_bench.data.tasks import all_task_names, builtin_missing
+
+    monkeypatch.delenv("OCEAN_BENCH_BEHAVIOUR_DIR", raising=False)
+    shipped_envs = {p.parent.name for p in behaviour_dir().glob("*/behaviour.json")}
+    assert "hopper" in shipped_envs
+    recorded = recorded_fingerprints()
+    expected = {builtin_path(t).name for t in all_task_names()
+                if get_task(t).env in shipped_envs and builtin_missing(t) is None}
+    assert {n for n in expected if n not in recorded} == set()
+    assert set(recorded) == expected  # no entry for snapshots that are no longer shipped

@@ -70,7 +70,9 @@ def _fmt_score(info, summary) -> str:
 def data_list(
     all_sources: bool = typer.Option(False, "--all", help="Also show a row for every absent D4RL / Minari dataset."),
 ) -> None:
-    """Every task and the data present for it: transitions, episodes, normalized score of the data."""
+    """Every task and the data present for it: transitions, episodes, normalized score of the data
+    (for a full-size built-in set not generated here yet: the numbers recorded when it was made)."""
+    from ocean_bench.data.builtin import builtin_path, recorded_fingerprints
     from ocean_bench.data.d4rl import d4rl_dir, d4rl_filename, d4rl_path, summarize_d4rl
     from ocean_bench.data.dataset import cache_dir
     from ocean_bench.data.minari import minari_id, minari_present, minari_root, summarize_minari
@@ -87,6 +89,10 @@ def data_list(
         table.add_column(col, justify="right", no_wrap=True, min_width=len(col))
     table.add_column("where", overflow="fold")
     problems: list[str] = []
+    try:
+        recorded = recorded_fingerprints()
+    except OceanBenchError as exc:
+        _fail(exc)
     for task in all_task_names():
         info = get_task(task)
         rows: list[tuple] = []
@@ -115,7 +121,13 @@ def data_list(
                 stale = info.kind != "random" and not Path(s.path).stem.endswith(f"-p{key}")
                 rows.append(("builtin", "[yellow]stale[/]" if stale else "cached", f"{s.transitions:,}",
                              f"{s.episodes:,}", _fmt_score(info, s), Path(s.path).name))
-        if not cached:  # every built-in set gets a row: how to make it, or what it lacks
+        full = None if missing else builtin_path(task).name
+        rec = recorded.get(full) if full else None
+        if rec and not any(Path(s.path).name == full for s in cached if not isinstance(s, OceanBenchError)):
+            # the full-size set is not here yet: its size and score as recorded when it was made
+            rows.append(("builtin", "no", f"{rec['transitions']:,}", f"{rec['episodes']:,}", f"{rec['normalized']:.1f}",
+                         escape(f"as recorded; make it: ocean-bench data generate {task}")))
+        elif not cached:  # every built-in set gets a row: how to make it, or what it lacks
             rows.append(("builtin", "no", "-", "-", "-", escape(f"ocean-bench data generate {task}") if missing is None
                          else escape(f"needs {_missing_file(missing)}")))
         for row in rows:

@@ -63,8 +63,9 @@ def test_list_shows_cached_builtin_and_absent_rows(homes):
     res = runner.invoke(app, ["data", "list", "--all"])
     assert res.exit_code == 0, res.output
     rows = _rows(res.stdout)
-    b = rows[("walker2d-random-v2", "builtin")]
-    assert b[2:6] == ["cached", "700", str(len(ds.episode_returns())), _score("walker2d-random-v2", ds)]
+    b = next(line.split() for line in res.stdout.splitlines() if line.split()[:3] == ["walker2d-random-v2", "builtin",
+                                                                                        "cached"])
+    assert b[3:6] == ["700", str(len(ds.episode_returns())), _score("walker2d-random-v2", ds)]
     assert rows[("hopper-medium-v2", "d4rl")][2] == "no" and rows[("hopper-medium-v2", "minari")][2] == "no"
 
 
@@ -172,3 +173,22 @@ def test_fetch_bad_payload_leaves_nothing(homes):
         res = runner.invoke(app, ["data", "fetch", task, "--base-url", srv.base_url])
     _assert_one_line_error(res, "not a valid D4RL file and was deleted", quiet_stdout=False)
     assert list((homes / "d4rl").iterdir()) == []
+
+
+def test_list_shows_the_recorded_numbers_of_a_full_size_set_not_made_here(homes, monkeypatch):
+    from ocean_bench.data.builtin import builtin_path, record_fingerprint
+
+    monkeypatch.setenv("OCEAN_BENCH_BEHAVIOUR_DIR", str(homes / "ship"))
+    monkeypatch.setenv("OCEAN_BENCH_CACHE", str(homes / "cache"))
+    ds = load_builtin("hopper-random-v2", 900, seed=0)  # stands in for the full-size set when recording
+    record_fingerprint(builtin_path("hopper-random-v2"), ds)
+    res = runner.invoke(app, ["data", "list"])
+    assert res.exit_code == 0, res.output
+    lines = [line.split() for line in res.stdout.splitlines() if line.split()[:2] == ["hopper-random-v2", "builtin"]]
+    assert lines[0][2:4] == ["cached", "900"]  # the small set made here
+    assert lines[1][2:6] == ["no", "900", str(len(ds.episode_returns())), _score("hopper-random-v2", ds)]
+    assert "as recorded; make it: ocean-bench data generate hopper-random-v2" in res.stdout
+    assert _rows(res.stdout)[("walker2d-random-v2", "builtin")][2:6] == ["no", "-", "-", "-"]  # nothing recorded
+    (homes / "ship" / "fingerprints.json").write_text("[1]")
+    res = runner.invoke(app, ["data", "list"])
+    assert res.exit_code == 2 and "fingerprints.json is malformed" in res.stderr

@@ -262,10 +262,9 @@ def data_generate(
                 ds = load_builtin(name, size, seed, progress=advance)
             if record_fingerprint:
                 builtin.record_fingerprint(path, ds)
-            recorded = builtin.recorded_fingerprints().get(path.name)
+            status = builtin.FINGERPRINT_STATUS[builtin.fingerprint_matches(path, ds)]
         except OceanBenchError as exc:
             _fail(exc)
-        status = builtin.FINGERPRINT_STATUS[None if recorded is None else recorded["fingerprint"] == ds.fingerprint]
         scores = info.normalize(ds.episode_returns())
         console.print(f"{name}: {'cached' if cached else 'generated'}  {len(ds):,} transitions  "
                       f"{len(scores):,} episodes  normalized score {scores.mean():.1f}  fingerprint {ds.fingerprint} "

@@ -127,16 +127,20 @@ def record_fingerprint(path: Path, ds: Dataset) -> dict:
 FINGERPRINT_STATUS = {True: "as recorded", False: "NOT as recorded", None: "no record"}
 
 
-def check_fingerprint(path: Path, ds: Dataset) -> bool | None:
-    """Compare a generated dataset with the recorded fingerprint for ``path``'s name: True (same
-    data as recorded), None (nothing recorded), or False after a warning on stderr naming both
-    fingerprints and the library versions (another platform or library version can change the
-    floats; the data are then not the recorded ones)."""
+def fingerprint_matches(path: Path, ds: Dataset) -> bool | None:
+    """Whether ``ds`` has the fingerprint recorded for ``path``'s name; None when nothing is recorded."""
     expected = recorded_fingerprints().get(path.name)
-    if expected is None:
-        return None
-    if ds.fingerprint == expected["fingerprint"]:
-        return True
+    return None if expected is None else ds.fingerprint == expected["fingerprint"]
+
+
+def check_fingerprint(path: Path, ds: Dataset) -> bool | None:
+    """:func:`fingerprint_matches` for a generated dataset, with a warning on stderr when it is False
+    naming both fingerprints and the library versions (another platform or library version can
+    change the floats; the data are then not the recorded ones)."""
+    verdict = fingerprint_matches(path, ds)
+    if verdict is not False:
+        return verdict
+    expected = recorded_fingerprints()[path.name]
     print(f"warning: built-in {ds.task} ({path.name}) has fingerprint {ds.fingerprint}, not the recorded "
           f"{expected['fingerprint']} (recorded with {expected.get('versions')}, here {_versions()}): these are "
           "not the recorded data, so scores on them are not comparable with runs on the recorded data",

@@ -7,7 +7,7 @@ from typer.testing import CliRunner
 
 from ocean_bench import cli_data
 from ocean_bench.cli import app
-from ocean_bench.data.builtin import load_builtin
+from ocean_bench.data.builtin import builtin_path, load_builtin
 from ocean_bench.data.d4rl import d4rl_filename, d4rl_path, load_d4rl
 from ocean_bench.data.dataset import cache_dir
 from ocean_bench.data.minari import load_minari, minari_id
@@ -63,9 +63,10 @@ def test_list_shows_cached_builtin_and_absent_rows(homes):
     res = runner.invoke(app, ["data", "list", "--all"])
     assert res.exit_code == 0, res.output
     rows = _rows(res.stdout)
-    b = next(line.split() for line in res.stdout.splitlines() if line.split()[:3] == ["walker2d-random-v2", "builtin",
-                                                                                        "cached"])
-    assert b[3:6] == ["700", str(len(ds.episode_returns())), _score("walker2d-random-v2", ds)]
+    name = builtin_path("walker2d-random-v2", 700, seed=1).name  # other tests may have cached other sizes
+    b = next(line.split() for line in res.stdout.splitlines() if line.split()[:2] == ["walker2d-random-v2", "builtin"]
+             and line.split()[-1] == name)
+    assert b[2:6] == ["cached", "700", str(len(ds.episode_returns())), _score("walker2d-random-v2", ds)]
     assert rows[("hopper-medium-v2", "d4rl")][2] == "no" and rows[("hopper-medium-v2", "minari")][2] == "no"
 
 
@@ -176,7 +177,7 @@ def test_fetch_bad_payload_leaves_nothing(homes):
 
 
 def test_list_shows_the_recorded_numbers_of_a_full_size_set_not_made_here(homes, monkeypatch):
-    from ocean_bench.data.builtin import builtin_path, record_fingerprint
+    from ocean_bench.data.builtin import record_fingerprint
 
     monkeypatch.setenv("OCEAN_BENCH_BEHAVIOUR_DIR", str(homes / "ship"))
     monkeypatch.setenv("OCEAN_BENCH_CACHE", str(homes / "cache"))

@@ -21,9 +21,10 @@ def _batch():
             "next_observations": torch.randn(B, OBS), "terminals": torch.zeros(B)}
 
 
-def test_sac_update(benchmark):
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_sac_update(benchmark, precision):
     torch.manual_seed(0)
-    sac, batch = SAC(AgentConfig(), OBS, ACT), _batch()
+    sac, batch = SAC(AgentConfig(precision=precision), OBS, ACT), _batch()
     for _ in range(5):
         sac.update(batch)
     benchmark.pedantic(sac.update, args=(batch,), rounds=200, iterations=1, warmup_rounds=5)

@@ -59,6 +59,8 @@ def run_single(
     model_precision: str = typer.Option("fp32", help="Ensemble forward in rollouts: fp32 | bf16 (opt-in, faster)."),
     dynamics_precision: str = typer.Option("fp32", help="Matmuls of dynamics training: fp32 | bf16 (opt-in, "
                                                         "faster)."),
+    agent_precision: str = typer.Option("fp32", help="Hidden layers of the actor and critics: fp32 | bf16 "
+                                                     "(opt-in, faster at one thread)."),
     steps: int = typer.Option(None, help="Override the profile's gradient steps."),
     rollout_length: int = typer.Option(None, help="Override the per-task rollout length."),
     penalty_coef: float = typer.Option(None, help="Override the per-task MOPO penalty coefficient."),
@@ -75,7 +77,8 @@ def run_single(
         spec = RunSpec(
             data=DataSpec(task=task, source=source),
             dynamics=DynamicsConfig(precision=dynamics_precision),
-            agent=AgentConfig(algo=algo, rollout_length=rollout_length, penalty_coef=penalty_coef),
+            agent=AgentConfig(algo=algo, rollout_length=rollout_length, penalty_coef=penalty_coef,
+                              precision=agent_precision),
             rollout=RolloutConfig(strategy=rollout, n=n, delta=_number_or(delta, "random", "delta"),
                                   u_T=_number_or(u_t, "mean", "u-t"), selection=selection, estimator=estimator,
                                   lam=lam, model_precision=model_precision),
@@ -374,7 +377,10 @@ def bench(
     for col in ("item", *devices, "OfflineRL-Kit (2-core CPU)", "ratio (cpu)"):
         table.add_column(col)
     rates = {d: measured_rates(d, seconds) for d in devices}
-    labels = {"sac_steps_per_s": "SAC update, steps/s", "combo_steps_per_s": "COMBO update, steps/s",
+    labels = {"sac_steps_per_s": "SAC update, steps/s",
+              "sac_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
+              "combo_steps_per_s": "COMBO update, steps/s",
+              "combo_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
               "dynamics_steps_per_s": "dynamics training step (7 members), steps/s",
               "dynamics_bf16_steps_per_s": "  same, bf16 matmuls (opt-in: dynamics.precision)",
               "model_rows_per_s": "model step + uncertainty, rows/s (ours: 5 elites; OfflineRL-Kit: all 7)",

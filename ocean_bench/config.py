@@ -21,7 +21,7 @@ PRECISIONS = ("fp32", "bf16")
 #: options added after run ids were first published, with the value that reproduces the runs made
 #: before they existed: at that value they stay out of the hashes, so old run ids and cached
 #: models stay valid. ``section.field`` -> value.
-HASHED_IF_CHANGED = {"dynamics.precision": "fp32"}
+HASHED_IF_CHANGED = {"dynamics.precision": "fp32", "agent.precision": "fp32"}
 
 
 def drop_unchanged(section: str, d: dict) -> dict:
@@ -119,6 +119,13 @@ class AgentConfig:
     bc_epochs: int = 50
     bc_batch_size: int = 256
     bc_lr: float = 1e-4
+    #: the hidden layers of the actor and the critics in fp32, or in bf16 (opt-in, faster on CPUs
+    #: with AMX at one thread: autocast; output layers, losses and Adam stay fp32)
+    precision: str = "fp32"
+
+    def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise OceanBenchError(f"agent precision must be fp32 or bf16, got {self.precision!r}")
 
 
 @dataclass(frozen=True)

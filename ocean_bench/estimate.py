@@ -29,8 +29,8 @@ def _rate(fn: Callable[[], object], seconds: float, device: str) -> float:
 def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17, act_dim: int = 6
                    ) -> dict[str, float]:
     """Walker2d sizes, batch 256: SAC and COMBO updates/s, dynamics training steps/s (7 members),
-    model rows/s of one step with uncertainty (5 elites, 20,000 rows); the last two also with the
-    opt-in bf16 matmuls (``*_bf16``)."""
+    model rows/s of one step with uncertainty (5 elites, 20,000 rows); each also with its opt-in
+    bf16 matmuls (``*_bf16``)."""
     from ocean_bench.agents.combo import COMBO
     from ocean_bench.agents.sac import SAC
     from ocean_bench.config import AgentConfig, DynamicsConfig
@@ -44,7 +44,10 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
              "rewards": torch.randn(b), "next_observations": torch.randn(b, obs_dim), "terminals": torch.zeros(b)}
     batch = {k: v.to(device) for k, v in batch.items()}
     sac = SAC(AgentConfig(), obs_dim, act_dim, device)
+    sac_bf16 = SAC(AgentConfig(precision="bf16"), obs_dim, act_dim, device)
     combo = COMBO(AgentConfig(algo="combo"), obs_dim, act_dim, cql_weight=1.0, real_ratio=0.5, device=device)
+    combo_bf16 = COMBO(AgentConfig(algo="combo", precision="bf16"), obs_dim, act_dim, cql_weight=1.0,
+                       real_ratio=0.5, device=device)
     cfg = DynamicsConfig()
     ens = EnsembleDynamics(obs_dim, act_dim, cfg).to(device)
     opt = make_optimizer(ens)
@@ -60,7 +63,9 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
     member = model.random_members(rows)
     return {
         "sac_steps_per_s": _rate(lambda: sac.update(batch), seconds, device),
+        "sac_bf16_steps_per_s": _rate(lambda: sac_bf16.update(batch), seconds, device),
         "combo_steps_per_s": _rate(lambda: combo.update(batch), seconds, device),
+        "combo_bf16_steps_per_s": _rate(lambda: combo_bf16.update(batch), seconds, device),
         "dynamics_steps_per_s": _rate(lambda: train_step(ens, opt, x, y), seconds, device),
         "dynamics_bf16_steps_per_s": _rate(lambda: train_step(ens_bf16, opt_bf16, x, y), seconds, device),
         "model_rows_per_s": rows * _rate(lambda: model.step(obs, act, member, ("max_aleatoric",)), seconds, device),
@@ -81,7 +86,8 @@ def estimate_seconds(spec: RunSpec) -> float:
 
     rates = measured_rates()
     settings = resolved_settings(spec)
-    step_rate = rates["combo_steps_per_s"] if spec.agent.algo == "combo" else rates["sac_steps_per_s"]
+    bf16 = "_bf16" if spec.agent.precision == "bf16" else ""
+    step_rate = rates[f"combo{bf16}_steps_per_s" if spec.agent.algo == "combo" else f"sac{bf16}_steps_per_s"]
     seconds = spec.total_steps / step_rate
     if spec.agent.algo == "rambo":
         dyn_rate = rates["dynamics_bf16_steps_per_s" if spec.dynamics.precision == "bf16" else "dynamics_steps_per_s"]

@@ -39,7 +39,7 @@ import math
 import torch
 from torch import nn
 
-from ocean_bench.agents.sac import LOG_STD_MAX, LOG_STD_MIN, SAC, TanhGaussianActor
+from ocean_bench.agents.sac import SAC, TanhGaussianActor
 from ocean_bench.config import AgentConfig
 from ocean_bench.dynamics.ensemble import EnsembleDynamics
 from ocean_bench.dynamics.train import ensemble_loss
@@ -81,8 +81,7 @@ class NormalizedInput(nn.Module):
 def actor_log_prob(actor: TanhGaussianActor, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     """log pi(a|s) of given actions: obs (B, obs_dim) as the actor takes them, action (B, A) in [-1, 1]
     -> (B,). The inverse tanh is clamped (1 +- a >= 1e-6) so dataset actions on the bounds stay finite."""
-    mu, log_std = actor.head(actor.trunk(obs)).chunk(2, dim=-1)
-    log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+    mu, log_std = actor.gaussian(obs)
     pre = 0.5 * (torch.log((1 + action).clamp_min(1e-6)) - torch.log((1 - action).clamp_min(1e-6)))
     z = (pre - mu) / log_std.exp()
     log_gauss = (-0.5 * z.square() - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)

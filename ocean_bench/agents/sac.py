@@ -14,14 +14,17 @@ import torch.nn.functional as F
 from torch import nn
 
 from ocean_bench.config import AgentConfig
-from ocean_bench.nn import EnsembleMLP
+from ocean_bench.nn import EnsembleMLP, bf16_matmuls
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
 class TanhGaussianActor(nn.Module):
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> None:
+    """``hidden_bf16``: the trunk's matmuls in bf16, the head in fp32."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], hidden_bf16: bool = False) -> None:
         super().__init__()
+        self.hidden_bf16 = hidden_bf16
         layers, d = [], obs_dim
         for h in hidden:
             layers += [nn.Linear(d, h), nn.ReLU()]
@@ -29,10 +32,14 @@ class TanhGaussianActor(nn.Module):
         self.trunk = nn.Sequential(*layers)
         self.head = nn.Linear(d, 2 * act_dim)
 
+    def gaussian(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """obs (B, obs_dim) -> mean (B, A) and clamped log-std (B, A) of the pre-tanh Gaussian."""
+        mu, log_std = self.head(bf16_matmuls(self.trunk, obs, self.hidden_bf16)).chunk(2, dim=-1)
+        return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
     def forward(self, obs: torch.Tensor, generator: torch.Generator | None = None):
         """obs (B, obs_dim) -> sampled action (B, A), its log-prob (B,), deterministic action (B, A)."""
-        mu, log_std = self.head(self.trunk(obs)).chunk(2, dim=-1)
-        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        mu, log_std = self.gaussian(obs)
         std = log_std.exp()
         eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
         pre = mu + std * eps
@@ -46,10 +53,11 @@ class TanhGaussianActor(nn.Module):
 class TwinCritic(nn.Module):
     """Q_1, Q_2 as one 2-member ensemble: (B, obs), (B, act) -> (2, B)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], num_q: int = 2) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], num_q: int = 2,
+                 hidden_bf16: bool = False) -> None:
         super().__init__()
         self.num_q = num_q
-        self.net = EnsembleMLP(num_q, obs_dim + act_dim, 1, hidden, nn.ReLU)
+        self.net = EnsembleMLP(num_q, obs_dim + act_dim, 1, hidden, nn.ReLU, hidden_bf16=hidden_bf16)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         x = torch.cat([obs, act], dim=-1)
@@ -71,8 +79,9 @@ class SAC:
                  critic_hidden: tuple[int, ...] | None = None) -> None:
         self.cfg = cfg
         self.device = device
-        self.actor = TanhGaussianActor(obs_dim, act_dim, cfg.hidden).to(device)
-        self.critic = TwinCritic(obs_dim, act_dim, critic_hidden or cfg.hidden).to(device)
+        bf16 = cfg.precision == "bf16"
+        self.actor = TanhGaussianActor(obs_dim, act_dim, cfg.hidden, hidden_bf16=bf16).to(device)
+        self.critic = TwinCritic(obs_dim, act_dim, critic_hidden or cfg.hidden, hidden_bf16=bf16).to(device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.zeros((), device=device, requires_grad=True)
         self.target_entropy = -float(act_dim)

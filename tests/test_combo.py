@@ -198,3 +198,23 @@ def test_combo_runs_end_to_end(tmp_path, strategy):
     for col in ("actor_loss", "critic_loss", "alpha", "q_mean", "normalized_score_mean"):
         assert loaded[col].notna().all() and loaded[col].map(math.isfinite).all(), col
     assert (loaded["rollout_transitions"] > 0).all()
+
+
+def test_bf16_agent_losses_are_close_to_fp32():
+    """agent.precision = bf16 in COMBO: the same weights give the critic loss (TD + CQL) within
+    bf16 rounding, and an update leaves fp32 parameters."""
+    torch.manual_seed(0)
+    fp32 = _agent()
+    bf16 = COMBO(AgentConfig(algo="combo", hidden=(16,), combo_critic_hidden=(16, 16), precision="bf16"),
+                 OBS, ACT, cql_weight=2.0, real_ratio=0.5)
+    bf16.load_state_dict(fp32.state_dict())
+    batch = _batch(64)
+    torch.manual_seed(1)
+    loss32, _ = fp32.critic_loss(batch)
+    torch.manual_seed(1)
+    loss16, _ = bf16.critic_loss(batch)
+    assert loss16.dtype == torch.float32 and not torch.equal(loss16, loss32)
+    torch.testing.assert_close(loss16, loss32, atol=0.05, rtol=0.02)
+    info = bf16.update(batch)
+    assert all(math.isfinite(float(v)) for v in info.values())
+    assert all(p.dtype == torch.float32 for p in bf16.critic.parameters())

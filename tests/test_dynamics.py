@@ -141,6 +141,7 @@ def test_dynamics_precision_is_validated_and_fp32_keeps_old_hashes():
     for key in NOT_HASHED:
         d.pop(key)
     d["dynamics"].pop("precision")
+    d["agent"].pop("precision")  # the same holds for agent.precision (tests/test_sac.py)
     import hashlib
     import json
 

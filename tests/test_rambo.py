@@ -226,3 +226,20 @@ def test_interrupted_rambo_run_resumes_to_identical_numbers(tmp_path):
     update at 250 feeds the last refill, so its Adam state must survive the checkpoint."""
     spec = _rambo_spec("ocean", {"adv_update_freq": 50, "rollout_freq": 50}, total_steps=300)
     assert_resumes_identically(spec, tmp_path)
+
+
+def test_bf16_agent_log_prob_and_adversarial_step():
+    """agent.precision = bf16 in RAMBO: log pi(a|s) of the behaviour cloning is within bf16 rounding
+    of the fp32 actor's with the same weights, and the adversarial model update runs finite."""
+    torch.manual_seed(0)
+    fp32, bf16 = _agent(), _agent(precision="bf16")
+    bf16.load_state_dict(fp32.state_dict())
+    obs, act = torch.randn(64, OBS), torch.rand(64, ACT) * 1.8 - 0.9
+    lp32, lp16 = actor_log_prob(fp32.actor.net, obs, act), actor_log_prob(bf16.actor.net, obs, act)
+    assert lp16.dtype == torch.float32 and not torch.equal(lp16, lp32)
+    torch.testing.assert_close(lp16, lp32, atol=0.05, rtol=0.02)
+    buf = _buffer()
+    agent = _agent(adv_steps=5, adv_batch_size=64, bc_epochs=2, precision="bf16")
+    agent.pretrain(buf, torch.Generator().manual_seed(0))
+    info = agent.adversarial_update(_toy_model(), buf, torch.Generator().manual_seed(1))
+    assert all(math.isfinite(v) for v in info.values()), info

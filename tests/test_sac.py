@@ -76,3 +76,65 @@ def test_state_dict_roundtrip():
     b.load_state_dict(a.state_dict())
     obs = torch.randn(3, 4)
     torch.testing.assert_close(a.act(obs), b.act(obs))
+
+
+def _twin_agents(**cfg):
+    """An fp32 and a bf16 SAC with the same weights."""
+    torch.manual_seed(0)
+    fp32 = SAC(AgentConfig(hidden=(64, 64), **cfg), 4, 2)
+    bf16 = SAC(AgentConfig(hidden=(64, 64), precision="bf16", **cfg), 4, 2)
+    bf16.load_state_dict(fp32.state_dict())
+    return fp32, bf16
+
+
+def test_bf16_agent_rounds_only_the_hidden_matmuls():
+    """agent.precision = bf16: outputs stay fp32 and within bf16 rounding of the fp32 networks',
+    but differ from them (the hidden layers really run in bf16); the output layers run in fp32."""
+    fp32, bf16 = _twin_agents()
+    obs, act = torch.randn(128, 4), torch.rand(128, 2) * 2 - 1
+    q32, q16 = fp32.critic(obs, act), bf16.critic(obs, act)
+    assert q16.dtype == torch.float32 and not torch.equal(q16, q32)
+    torch.testing.assert_close(q16, q32, atol=0.02, rtol=0.02)
+    m32, s32 = fp32.actor.gaussian(obs)
+    m16, s16 = bf16.actor.gaussian(obs)
+    assert m16.dtype == torch.float32 and not torch.equal(m16, m32)
+    torch.testing.assert_close(m16, m32, atol=0.02, rtol=0.02)
+    torch.testing.assert_close(s16, s32, atol=0.02, rtol=0.02)
+    # the output layer alone, fed the same fp32 features, is exactly the fp32 layer
+    feats = torch.relu(torch.randn(2, 128, 64))
+    torch.testing.assert_close(bf16.critic.net.out(feats), fp32.critic.net.out(feats), atol=0, rtol=0)
+
+
+def test_bf16_agent_learns_like_fp32_with_fp32_state_and_is_deterministic():
+    """The constant-reward problem above: bf16 reaches the fp32 agent's Q within a few percent;
+    parameters, gradients and Adam's state stay fp32; the same seed gives the same numbers."""
+    batch = _batch()
+    batch["rewards"] = torch.ones(256)
+    qs = []
+    for precision in ("fp32", "bf16", "bf16"):
+        torch.manual_seed(0)
+        sac = SAC(AgentConfig(hidden=(32, 32), critic_lr=1e-3, gamma=0.9, precision=precision), 4, 2)
+        for _ in range(300):
+            sac.update(batch)
+        assert all(p.dtype == torch.float32 and p.grad.dtype == torch.float32 for p in sac.critic.parameters())
+        assert all(s["exp_avg"].dtype == torch.float32 for s in sac.critic_opt.state.values())
+        qs.append(sac.critic(batch["observations"], batch["actions"]).mean().item())
+    assert qs[1] == qs[2]
+    assert qs[1] != qs[0] and abs(qs[1] - qs[0]) < 0.05 * abs(qs[0]), qs
+
+
+def test_agent_precision_is_validated_and_fp32_keeps_old_hashes():
+    import dataclasses
+
+    import pytest
+
+    from ocean_bench import OceanBenchError
+    from ocean_bench.config import RunSpec
+
+    with pytest.raises(OceanBenchError, match="agent precision"):
+        AgentConfig(precision="fp16")
+    spec = RunSpec()
+    # the default spec's hash from before agent.precision existed (session 4's tree)
+    assert spec.config_hash == "753a4e8d7fcd"
+    bf16 = dataclasses.replace(spec, agent=AgentConfig(precision="bf16"))
+    assert bf16.config_hash != spec.config_hash

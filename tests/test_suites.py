@@ -87,6 +87,7 @@ def test_paper_suites_expand_to_the_published_protocol():
     ("[[matrix]]\ntotal_steps = 5\n", ["total_steps", "decided by the profile"]),
     ("[defaults.agent]\nactor_lr = 'fast'\n[[matrix]]\nalgo = ['mopo']\n", ["defaults.agent.actor_lr", "wrong type"]),
     ("seeds = 0\n[[matrix]]\nalgo = ['mopo']\n", ["seeds"]),
+    ("[defaults.agent]\nprecision = 'fp16'\n[[matrix]]\nalgo = ['mopo']\n", ["agent precision", "'fp16'"]),
     ("profile = 'huge'\n[[matrix]]\nalgo = ['mopo']\n", ["profile", "smoke"]),
     ("description = 'no matrix'\n", ["matrix", "at least one"]),
 ])
@@ -141,3 +142,28 @@ def test_bench_prints_the_throughput_table():
     assert res.exit_code == 0, res.output
     assert "SAC update" in res.output and "OfflineRL-Kit" in res.output
     assert all(v > 0 for v in measured_rates("cpu", 0.05).values())
+
+
+def test_cost_estimate_uses_the_rates_of_the_runs_precisions(monkeypatch):
+    """estimate_seconds: steps at the (bf16) update rate + model rows at the (bf16) row rate."""
+    import dataclasses
+
+    from ocean_bench import estimate
+    from ocean_bench.config import AgentConfig, RolloutConfig, RunSpec
+    from ocean_bench.train import resolved_settings
+
+    rates = {"sac_steps_per_s": 100.0, "sac_bf16_steps_per_s": 200.0, "combo_steps_per_s": 10.0,
+             "combo_bf16_steps_per_s": 20.0, "dynamics_steps_per_s": 50.0, "dynamics_bf16_steps_per_s": 100.0,
+             "model_rows_per_s": 1e5, "model_rows_bf16_per_s": 4e5}
+    monkeypatch.setattr(estimate, "measured_rates", lambda: rates)
+    spec = RunSpec(total_steps=10_000)
+    settings = resolved_settings(spec)
+    rows = 10_000 / settings["rollout_freq"] * spec.agent.rollout_batch_size * settings["rollout_length"]
+    assert estimate.estimate_seconds(spec) == pytest.approx(10_000 / 100 + rows / 1e5)
+    fast = dataclasses.replace(spec, agent=AgentConfig(precision="bf16"),
+                               rollout=RolloutConfig(model_precision="bf16"))
+    assert estimate.estimate_seconds(fast) == pytest.approx(10_000 / 200 + rows / 4e5)
+    combo = dataclasses.replace(spec, agent=AgentConfig(algo="combo", precision="bf16"))
+    rows_c = 10_000 / resolved_settings(combo)["rollout_freq"] * spec.agent.rollout_batch_size \
+        * resolved_settings(combo)["rollout_length"]
+    assert estimate.estimate_seconds(combo) == pytest.approx(10_000 / 20 + rows_c / 1e5)

@@ -1,6 +1,7 @@
 """Throughput of the COMBO and RAMBO steps (walker2d sizes: obs 17, act 6; batch 256; OfflineRL-Kit's
 default networks). Run: ``pytest benchmarks --benchmark-only``. Rates go to ``extra_info``."""
 
+import pytest
 import torch
 
 from ocean_bench.agents.combo import COMBO
@@ -18,9 +19,9 @@ def _batch(n=B):
             "next_observations": torch.randn(n, OBS), "terminals": torch.zeros(n)}
 
 
-def _combo():
+def _combo(precision="fp32"):
     torch.manual_seed(0)
-    return COMBO(AgentConfig(algo="combo"), OBS, ACT, cql_weight=5.0, real_ratio=0.5)
+    return COMBO(AgentConfig(algo="combo", precision=precision), OBS, ACT, cql_weight=5.0, real_ratio=0.5)
 
 
 def test_combo_critic_step(benchmark):
@@ -39,9 +40,10 @@ def test_combo_critic_step(benchmark):
     benchmark.extra_info["steps_per_s"] = 1.0 / benchmark.stats["mean"]
 
 
-def test_combo_update(benchmark):
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_combo_update(benchmark, precision):
     """A full COMBO gradient step (actor, temperature, critics with the conservative term, targets)."""
-    agent, batch = _combo(), _batch()
+    agent, batch = _combo(precision), _batch()
     for _ in range(3):
         agent.update(batch)
     benchmark.pedantic(agent.update, args=(batch,), rounds=50, iterations=1, warmup_rounds=2)

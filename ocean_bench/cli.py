@@ -363,7 +363,7 @@ def report(
 
 @app.command("bench")
 def bench(
-    seconds: float = typer.Option(0.7, help="Measuring time per item."),
+    seconds: float = typer.Option(0.7, help="Measuring time per item, in 5 windows whose median counts."),
 ) -> None:
     """Throughput on this machine (CPU, and CUDA when present), next to OfflineRL-Kit's on a 2-core CPU."""
     import torch

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import statistics
 import time
 from collections.abc import Callable
 from functools import cache
@@ -12,17 +13,21 @@ import torch
 from ocean_bench.config import RunSpec
 
 
-def _rate(fn: Callable[[], object], seconds: float, device: str) -> float:
-    """Calls per second of ``fn`` over about ``seconds`` (after one warm-up call)."""
+def _rate(fn: Callable[[], object], seconds: float, device: str, windows: int = 5) -> float:
+    """Calls per second of ``fn``: the median over ``windows`` windows that share about ``seconds``
+    (after one warm-up call), so that a short slow phase of a shared machine does not decide it."""
     fn()
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
-    sync()
-    t, n = time.perf_counter(), 0
-    while time.perf_counter() - t < seconds:
-        fn()
-        n += 1
-    sync()
-    return n / (time.perf_counter() - t)
+    rates = []
+    for _ in range(windows):
+        sync()
+        t, n = time.perf_counter(), 0
+        while n == 0 or time.perf_counter() - t < seconds / windows:
+            fn()
+            n += 1
+        sync()
+        rates.append(n / (time.perf_counter() - t))
+    return statistics.median(rates)
 
 
 @cache

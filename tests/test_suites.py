@@ -167,3 +167,19 @@ def test_cost_estimate_uses_the_rates_of_the_runs_precisions(monkeypatch):
     rows_c = 10_000 / resolved_settings(combo)["rollout_freq"] * spec.agent.rollout_batch_size \
         * resolved_settings(combo)["rollout_length"]
     assert estimate.estimate_seconds(combo) == pytest.approx(10_000 / 20 + rows_c / 1e5)
+
+
+def test_rate_is_the_median_of_its_windows(monkeypatch):
+    """A slow phase in one window (a shared machine) does not lower the measured rate."""
+    import types
+
+    from ocean_bench import estimate
+
+    clock, calls = [0.0], [0]
+
+    def fn():  # the warm-up and the next two calls take 0.1 s each, then 1 ms each
+        calls[0] += 1
+        clock[0] += 0.1 if calls[0] <= 3 else 0.001
+
+    monkeypatch.setattr(estimate, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
+    assert estimate._rate(fn, 1.0, "cpu", windows=5) == pytest.approx(1000.0, rel=0.01)

@@ -24,6 +24,12 @@ PRECISIONS = ("fp32", "bf16")
 HASHED_IF_CHANGED = {"dynamics.precision": "fp32", "agent.precision": "fp32"}
 
 
+def check_precision(what: str, value: str) -> None:
+    """One-line error unless ``value`` is one of :data:`PRECISIONS`; ``what`` names the option."""
+    if value not in PRECISIONS:
+        raise OceanBenchError(f"{what} must be {' or '.join(PRECISIONS)}, got {value!r}")
+
+
 def drop_unchanged(section: str, d: dict) -> dict:
     """``d`` (asdict of one config section) without the :data:`HASHED_IF_CHANGED` fields at their value."""
     return {k: v for k, v in d.items() if HASHED_IF_CHANGED.get(f"{section}.{k}", object()) != v}
@@ -61,8 +67,7 @@ class DynamicsConfig:
     precision: str = "fp32"
 
     def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
-            raise OceanBenchError(f"dynamics precision must be fp32 or bf16, got {self.precision!r}")
+        check_precision("dynamics precision", self.precision)
 
 
 @dataclass(frozen=True)
@@ -124,8 +129,7 @@ class AgentConfig:
     precision: str = "fp32"
 
     def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
-            raise OceanBenchError(f"agent precision must be fp32 or bf16, got {self.precision!r}")
+        check_precision("agent precision", self.precision)
 
 
 @dataclass(frozen=True)
@@ -159,8 +163,7 @@ class RolloutConfig:
             raise OceanBenchError(f"u_T must be a number or 'mean', got {self.u_T!r}")
         if self.n < 1:
             raise OceanBenchError(f"n (exploration actions) must be >= 1, got {self.n}")
-        if self.model_precision not in PRECISIONS:
-            raise OceanBenchError(f"model_precision must be fp32 or bf16, got {self.model_precision!r}")
+        check_precision("model_precision", self.model_precision)
         from ocean_bench.dynamics.uncertainty import get_estimator
 
         get_estimator(self.estimator)

@@ -56,6 +56,10 @@ def run_single(
     estimator: str = typer.Option("max_aleatoric", help="max_aleatoric | max_pairwise_diff | ensemble_std."),
     lam: float = typer.Option(1.0, "--lambda", help="Truncation coefficient lambda (threshold lambda * u_max)."),
     n: int = typer.Option(10, "--n-explore", help="Exploration actions per state."),
+    noise_centre: str = typer.Option("sample", help="What exploration noise is added to: sample (a fresh "
+                                     "pi(.|s) draw, the paper's pi^e) | mean (the deterministic action)."),
+    uncertainty_scope: str = typer.Option("all", help="Members the estimators see: all (the paper, "
+                                          "OfflineRL-Kit) | elites (elites' next-state heads only)."),
     model_precision: str = typer.Option("fp32", help="Ensemble forward in rollouts: fp32 | bf16 (opt-in, faster)."),
     dynamics_precision: str = typer.Option("fp32", help="Matmuls of dynamics training: fp32 | bf16 (opt-in, "
                                                         "faster)."),
@@ -81,7 +85,8 @@ def run_single(
                               precision=agent_precision),
             rollout=RolloutConfig(strategy=rollout, n=n, delta=_number_or(delta, "random", "delta"),
                                   u_T=_number_or(u_t, "mean", "u-t"), selection=selection, estimator=estimator,
-                                  lam=lam, model_precision=model_precision),
+                                  lam=lam, model_precision=model_precision, noise_centre=noise_centre,
+                                  uncertainty_scope=uncertainty_scope),
             seed=seed, device=device)
         spec = override(apply_profile(spec, profile), total_steps=steps)
         (spec,) = resolve_sources([spec])

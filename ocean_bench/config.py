@@ -11,10 +11,44 @@ from ocean_bench import OceanBenchError
 ALGOS = ("mopo", "combo", "rambo")
 #: per-algorithm defaults of the model-based loop (OfflineRL-Kit's), used where AgentConfig says None
 ALGO_DEFAULTS: dict[str, dict] = {
-    "mopo": {"real_ratio": 0.05, "rollout_freq": 1000},
-    "combo": {"real_ratio": 0.5, "rollout_freq": 1000},
-    "rambo": {"real_ratio": 0.5, "rollout_freq": 250},
+    # actor_lr_schedule: OfflineRL-Kit's run_mopo.py / run_combo.py anneal the actor's lr with
+    # CosineAnnealingLR over the run's epochs (stepped every 1000 gradient steps); run_rambo.py does not.
+    # alpha_clamp: its SACPolicy (MOPO's and RAMBO's) clamps alpha to [0, 1]; its CQL/COMBO policy does not.
+    # model_retain_rollouts: its fake buffer keeps 5 epochs of refills: 5 for MOPO and COMBO (one
+    # refill per 1000 steps), 20 for RAMBO (4 refills per 1000 steps x 5).
+    # update_order: its SACPolicy (MOPO, RAMBO) updates critics, actor, alpha; its COMBO policy actor,
+    # alpha, critics.
+    # alpha_lr, target_entropy: run_rambo.py uses alpha lr 3e-4 and a fixed target entropy of -3
+    # (None: -|A|); run_mopo.py and run_combo.py 1e-4 and -|A|.
+    "mopo": {"real_ratio": 0.05, "rollout_freq": 1000, "actor_lr_schedule": "cosine", "alpha_clamp": True,
+             "model_retain_rollouts": 5, "alpha_lr": 1e-4, "target_entropy": None,
+             "update_order": "critic_first"},
+    "combo": {"real_ratio": 0.5, "rollout_freq": 1000, "actor_lr_schedule": "cosine", "alpha_clamp": False,
+              "model_retain_rollouts": 5, "alpha_lr": 1e-4, "target_entropy": None,
+              "update_order": "actor_first"},
+    "rambo": {"real_ratio": 0.5, "rollout_freq": 250, "actor_lr_schedule": "constant", "alpha_clamp": True,
+              "model_retain_rollouts": 20, "alpha_lr": 3e-4, "target_entropy": -3.0,
+              "update_order": "critic_first"},
 }
+#: plain SAC outside the model-based loop (the online behaviour-policy training): no schedule, no clamp
+SAC_DEFAULTS: dict = {"actor_lr_schedule": "constant", "alpha_clamp": False, "model_retain_rollouts": 5,
+                      "alpha_lr": 1e-4, "target_entropy": None, "update_order": "actor_first"}
+#: AgentConfig fields whose None means "the algorithm's default"
+AGENT_RESOLVED = ("real_ratio", "rollout_freq", "actor_lr_schedule", "alpha_clamp", "model_retain_rollouts",
+                  "alpha_lr", "target_entropy", "update_order")
+#: per-algorithm dynamics training (OfflineRL-Kit): run_rambo.py trains its own model with lr 3e-4,
+#: holdout ratio 0.1, log-variance bound coefficient 0.001 and patience 10; MOPO and COMBO share the
+#: defaults below. Used where DynamicsConfig says None (see :func:`resolve_dynamics`).
+ALGO_DYNAMICS_DEFAULTS: dict[str, dict] = {
+    "mopo": {"lr": 1e-3, "holdout_ratio": 0.2, "logvar_loss_coef": 0.01, "patience": 5},
+    "combo": {"lr": 1e-3, "holdout_ratio": 0.2, "logvar_loss_coef": 0.01, "patience": 5},
+    "rambo": {"lr": 3e-4, "holdout_ratio": 0.1, "logvar_loss_coef": 0.001, "patience": 10},
+}
+LR_SCHEDULES = ("cosine", "constant")
+#: which members and output dimensions the uncertainty estimators see (see dynamics/uncertainty.py)
+UNCERTAINTY_SCOPES = ("all", "elites")
+#: the action OCEAN's exploration noise (and the noise ablation's) is added to
+NOISE_CENTRES = ("sample", "mean")
 ROLLOUTS = ("mbpo", "ocean", "noise", "truncation")
 SELECTIONS = ("min", "median", "random")
 PRECISIONS = ("fp32", "bf16")
@@ -28,6 +62,12 @@ def check_precision(what: str, value: str) -> None:
     """One-line error unless ``value`` is one of :data:`PRECISIONS`; ``what`` names the option."""
     if value not in PRECISIONS:
         raise OceanBenchError(f"{what} must be {' or '.join(PRECISIONS)}, got {value!r}")
+
+
+def check_choice(what: str, value, allowed: tuple, none_ok: bool = False) -> None:
+    """One-line error unless ``value`` is one of ``allowed`` (or None when ``none_ok``)."""
+    if not (value in allowed or (none_ok and value is None)):
+        raise OceanBenchError(f"{what} must be one of {', '.join(allowed)}, got {value!r}")
 
 
 def drop_unchanged(section: str, d: dict) -> dict:
@@ -52,14 +92,18 @@ class DynamicsConfig:
     num_elites: int = 5
     hidden: tuple[int, ...] = (200, 200, 200, 200)
     weight_decay: tuple[float, ...] = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)
-    lr: float = 1e-3
+    #: None: the algorithm's default (``ALGO_DYNAMICS_DEFAULTS``) for lr, holdout_ratio, patience, logvar_loss_coef
+    lr: float | None = None
     batch_size: int = 256
-    holdout_ratio: float = 0.2
+    holdout_ratio: float | None = None
     max_holdout: int = 1000
-    patience: int = 5
+    patience: int | None = None
     #: stop after this many epochs even without convergence (None: no limit)
     max_epochs: int | None = None
-    logvar_loss_coef: float = 0.01
+    logvar_loss_coef: float | None = None
+    #: each member trains on its own bootstrap resample (with replacement) of the training set, drawn
+    #: once and reshuffled every epoch, as OfflineRL-Kit; False: every member sees the whole set
+    bootstrap: bool = True
     #: one model per task shared by all seeds and variants (the paper's protocol)
     share_across_seeds: bool = True
     #: matmuls of training in fp32, or in bf16 (opt-in, faster: autocast; loss, gradients'
@@ -77,8 +121,20 @@ class AgentConfig:
 
     algo: str = "mopo"
     actor_lr: float = 1e-4
+    #: SAC's order within a step: "critic_first" (critics, actor, alpha) or "actor_first" (actor,
+    #: alpha, critics); None: the algorithm's default (OfflineRL-Kit's: critic_first for MOPO and
+    #: RAMBO, actor_first for COMBO; plain SAC, which trained the shipped behaviour policies: actor_first)
+    update_order: str | None = None
+    #: "cosine" (annealed to 0 over the run, stepped every 1000 gradient steps) or "constant";
+    #: None: the algorithm's default (``ALGO_DEFAULTS``: cosine for MOPO and COMBO, constant for RAMBO)
+    actor_lr_schedule: str | None = None
     critic_lr: float = 3e-4
-    alpha_lr: float = 1e-4
+    #: None: the algorithm's default (``ALGO_DEFAULTS``)
+    alpha_lr: float | None = None
+    #: clamp alpha = exp(log alpha) to [0, 1] where it is used; None: the algorithm's default
+    alpha_clamp: bool | None = None
+    #: SAC's entropy target; None: the algorithm's default (-|A|, or RAMBO's -3)
+    target_entropy: float | None = None
     gamma: float = 0.99
     tau: float = 0.005
     batch_size: int = 256
@@ -88,7 +144,8 @@ class AgentConfig:
     #: None: the algorithm's default (``ALGO_DEFAULTS``)
     rollout_freq: int | None = None
     rollout_batch_size: int = 50_000
-    model_retain_rollouts: int = 5
+    #: refills the model buffer keeps (None: the algorithm's default, ``ALGO_DEFAULTS``)
+    model_retain_rollouts: int | None = None
     #: None: the algorithm's default (``ALGO_DEFAULTS``)
     real_ratio: float | None = None
 
@@ -120,8 +177,11 @@ class AgentConfig:
     #: steps of each adversarial rollout before restarting from dataset states (None: the rollout length)
     adv_rollout_length: int | None = None
     adv_lr: float = 3e-4
-    #: epochs of behaviour cloning (actor NLL of the dataset actions) before training
+    #: epochs of behaviour cloning before training
     bc_epochs: int = 50
+    #: "mse": squared error of a sampled action to the dataset action (OfflineRL-Kit's RAMBO);
+    #: "nll": -log pi(a|s) of the dataset action
+    bc_objective: str = "mse"
     bc_batch_size: int = 256
     bc_lr: float = 1e-4
     #: the hidden layers of the actor and the critics in fp32, or in bf16 (opt-in, faster on CPUs
@@ -130,6 +190,9 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         check_precision("agent precision", self.precision)
+        check_choice("actor_lr_schedule", self.actor_lr_schedule, LR_SCHEDULES, none_ok=True)
+        check_choice("bc_objective", self.bc_objective, ("mse", "nll"))
+        check_choice("update_order", self.update_order, ("critic_first", "actor_first"), none_ok=True)
 
 
 @dataclass(frozen=True)
@@ -147,6 +210,12 @@ class RolloutConfig:
     u_T: float | str = "mean"
     selection: str = "min"
     estimator: str = "max_aleatoric"
+    #: "all": the estimators see every member, and max_aleatoric the whole output (next state and
+    #: reward), as the paper's max_i and OfflineRL-Kit; "elites": the elites' next-state heads only
+    uncertainty_scope: str = "all"
+    #: exploration actions are clip(centre + N(0, delta^2)); "sample": centre ~ pi(.|s), drawn anew for
+    #: each action (the paper's pi^e = pi + noise); "mean": the policy's deterministic action
+    noise_centre: str = "sample"
     lam: float = 1.0
     #: precision of the ensemble forward in rollouts and u_max: "fp32", or "bf16" (opt-in: ~3x faster
     #: on CPUs with AMX, changes numerics; see README "Speed")
@@ -164,6 +233,8 @@ class RolloutConfig:
         if self.n < 1:
             raise OceanBenchError(f"n (exploration actions) must be >= 1, got {self.n}")
         check_precision("model_precision", self.model_precision)
+        check_choice("uncertainty_scope", self.uncertainty_scope, UNCERTAINTY_SCOPES)
+        check_choice("noise_centre", self.noise_centre, NOISE_CENTRES)
         from ocean_bench.dynamics.uncertainty import get_estimator
 
         get_estimator(self.estimator)
@@ -188,6 +259,11 @@ class RunSpec:
     eval_every: int = 10_000
     eval_episodes: int = 10
     final_eval_episodes: int = 100
+    #: Tables 3-4's statistic: the mean of the last ``tail_evals`` evaluations, taken every
+    #: ``tail_eval_every`` steps up to the final step (None: every ``eval_every``); the paper's protocol
+    #: (OfflineRL-Kit evaluates every 1000 steps) is 10 evaluations in the last 10k steps
+    tail_evals: int = 10
+    tail_eval_every: int | None = None
     #: save a resumable checkpoint every this many steps (None: at every evaluation)
     checkpoint_every: int | None = None
     device: str = "cpu"
@@ -198,6 +274,9 @@ class RunSpec:
         from ocean_bench.data.tasks import get_task
 
         get_task(self.data.task)
+        if self.tail_evals < 1 or (self.tail_eval_every is not None and self.tail_eval_every < 1):
+            raise OceanBenchError(f"tail_evals ({self.tail_evals}) and tail_eval_every ({self.tail_eval_every}) "
+                                  "must be >= 1")
         if self.checkpoint_every is not None and self.checkpoint_every % self.eval_every:
             raise OceanBenchError(f"checkpoint_every ({self.checkpoint_every}) must be a multiple of eval_every "
                                   f"({self.eval_every}): checkpoints are taken right after an evaluation")
@@ -220,6 +299,19 @@ class RunSpec:
     def run_id(self) -> str:
         task = self.data.task.replace("-v2", "")
         return f"{task}-{self.agent.algo}-{self.rollout.strategy}-s{self.seed}-{self.config_hash}"
+
+
+def resolve_agent(cfg: AgentConfig) -> AgentConfig:
+    """``cfg`` with its None fields of :data:`AGENT_RESOLVED` set to the algorithm's defaults
+    (``ALGO_DEFAULTS``; plain SAC: ``SAC_DEFAULTS``). ``target_entropy`` may stay None (-|A|)."""
+    defaults = ALGO_DEFAULTS.get(cfg.algo, SAC_DEFAULTS)
+    return replace(cfg, **{k: defaults[k] for k in AGENT_RESOLVED if getattr(cfg, k) is None and k in defaults})
+
+
+def resolve_dynamics(cfg: DynamicsConfig, algo: str = "mopo") -> DynamicsConfig:
+    """``cfg`` with its None fields set to the algorithm's defaults (``ALGO_DYNAMICS_DEFAULTS``);
+    fields already set stay, so resolving twice changes nothing."""
+    return replace(cfg, **{k: v for k, v in ALGO_DYNAMICS_DEFAULTS[algo].items() if getattr(cfg, k) is None})
 
 
 def override(obj, **changes):

@@ -32,7 +32,8 @@ def evaluate(act_fn, task: TaskInfo, episodes: int, seed: int, device: str = "cp
     """Run ``episodes`` episodes side by side (episode i reset with ``seed + i``), one batched
     policy call per time step. ``act_fn``: (B, obs_dim) tensor -> (B, act_dim) tensor.
 
-    Returns return_mean/std, length_mean, normalized_mean/std (D4RL score x 100)."""
+    Returns return_mean/std, length_mean, normalized_mean/std (D4RL score x 100) and
+    normalized_episodes: a tuple of the episodes' scores, in episode order."""
     own = pool is None
     pool = pool or EnvPool(task)
     envs = pool.get(episodes)
@@ -56,4 +57,4 @@ def evaluate(act_fn, task: TaskInfo, episodes: int, seed: int, device: str = "cp
     norm = task.normalize(returns)
     return {"return_mean": float(returns.mean()), "return_std": float(returns.std()),
             "length_mean": float(lengths.mean()), "normalized_mean": float(norm.mean()),
-            "normalized_std": float(norm.std())}
+            "normalized_std": float(norm.std()), "normalized_episodes": tuple(norm.tolist())}

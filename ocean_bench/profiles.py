@@ -10,10 +10,12 @@ from ocean_bench.config import RunSpec, override
 #: per profile: overrides of RunSpec fields, and of its data / dynamics / agent parts
 PROFILES: dict[str, dict[str, dict]] = {
     # the paper: 2M gradient steps for MOPO (Table 1), 1M for COMBO and RAMBO (Table 2), 100 final
-    # episodes; we evaluate every 10k steps on 10 episodes and checkpoint every 50k steps
+    # episodes; Tables 3-4 average the last 10 evaluations, which OfflineRL-Kit makes every 1000 steps:
+    # we evaluate every 10k steps on 10 episodes, every 1000 steps in the last 10k, and checkpoint
+    # every 50k steps
     "paper": {"run": {"total_steps": {"mopo": 2_000_000, "combo": 1_000_000, "rambo": 1_000_000},
                       "eval_every": 10_000, "eval_episodes": 10, "final_eval_episodes": 100,
-                      "checkpoint_every": 50_000},
+                      "tail_evals": 10, "tail_eval_every": 1_000, "checkpoint_every": 50_000},
               "data": {}, "dynamics": {}, "agent": {}},
     # a laptop-sized run that still learns something: ~minutes to an hour
     "mini": {"run": {"total_steps": 50_000, "eval_every": 5_000, "eval_episodes": 5, "final_eval_episodes": 10},

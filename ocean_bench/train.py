@@ -26,7 +26,7 @@ import ocean_bench
 from ocean_bench import OceanBenchError
 from ocean_bench.agents import make_agent
 from ocean_bench.buffer import ReplayBuffer
-from ocean_bench.config import ALGO_DEFAULTS, RunSpec
+from ocean_bench.config import AGENT_RESOLVED, RunSpec, resolve_agent, resolve_dynamics
 from ocean_bench.data import load_dataset
 from ocean_bench.data.tasks import get_task, task_hparams
 from ocean_bench.dynamics.ensemble import DynamicsModel
@@ -51,12 +51,13 @@ class RunDiverged(OceanBenchError):
 
 def resolved_settings(spec: RunSpec) -> dict:
     """The values a spec leaves as None: per-task ones from OfflineRL-Kit's table
-    (``rollout_length`` and the algorithm's coefficient) and per-algorithm loop defaults."""
-    a = spec.agent
+    (``rollout_length`` and the algorithm's coefficient), per-algorithm loop and SAC defaults
+    (:func:`~ocean_bench.config.resolve_agent`) and the algorithm's dynamics training settings."""
+    a = resolve_agent(spec.agent)
     hp = task_hparams(spec.data.task)
-    settings = {"hparams_from": hp.source_task, **ALGO_DEFAULTS[a.algo]}
-    settings.update({k: v for k, v in (("real_ratio", a.real_ratio), ("rollout_freq", a.rollout_freq))
-                     if v is not None})
+    settings = {"hparams_from": hp.source_task, **{k: getattr(a, k) for k in AGENT_RESOLVED}}
+    dyn = resolve_dynamics(spec.dynamics, a.algo)
+    settings["dynamics"] = {k: getattr(dyn, k) for k in ("lr", "holdout_ratio", "logvar_loss_coef", "patience")}
     if a.algo == "mopo":
         settings["rollout_length"] = a.rollout_length or hp.mopo_rollout_length
         settings["penalty_coef"] = a.penalty_coef if a.penalty_coef is not None else hp.mopo_penalty_coef
@@ -161,16 +162,17 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
 
     model_seed = 0 if spec.dynamics.share_across_seeds else spec.seed
     ensemble, dyn_record = get_ensemble(
-        ds, spec.dynamics, model_seed, task.obs_dim, task.act_dim, dev,
+        ds, resolve_dynamics(spec.dynamics, spec.agent.algo), model_seed, task.obs_dim, task.act_dim, dev,
         progress=lambda epoch, mse: report("dynamics", epoch, spec.dynamics.max_epochs or 0))
-    model = DynamicsModel(ensemble, termination_fn(task.env), precision=spec.rollout.model_precision)
+    model = DynamicsModel(ensemble, termination_fn(task.env), precision=spec.rollout.model_precision,
+                          uncertainty_scope=spec.rollout.uncertainty_scope)
     torch.manual_seed(spec.seed)  # the run's RNG does not depend on whether the model was cached
 
     agent = make_agent(spec.agent, task.obs_dim, task.act_dim, settings, dev)
     strategy = make_rollout(spec.rollout, settings["rollout_length"], agent.penalty_estimator)
     real = ReplayBuffer.from_dataset(ds, dev)
     a = spec.agent
-    fake = ReplayBuffer(a.rollout_batch_size * settings["rollout_length"] * a.model_retain_rollouts,
+    fake = ReplayBuffer(a.rollout_batch_size * settings["rollout_length"] * settings["model_retain_rollouts"],
                         task.obs_dim, task.act_dim, dev)
     n_real = int(a.batch_size * settings["real_ratio"])
     n_fake = a.batch_size - n_real
@@ -211,6 +213,7 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
         tu = time.perf_counter()
         rb, fb = real.sample(n_real, gen), fake.sample(n_fake, gen)
         batch = {k: torch.cat([rb[k], fb[k]]) for k in rb}
+        agent.set_step(step, spec.total_steps)
         losses = agent.update(batch)
         if agent.update_model(step, model, real, gen):
             # the model changed (RAMBO): OCEAN's u_max must come from the current model
@@ -221,7 +224,8 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
         loss_n += 1
         timing["update_s"] += time.perf_counter() - tu
         final = step == spec.total_steps
-        if step % spec.eval_every == 0 or final:
+        tail = in_tail(spec, step)
+        if step % spec.eval_every == 0 or final or tail:
             te = time.perf_counter()
             episodes = spec.final_eval_episodes if final else spec.eval_episodes
             ev = evaluate(lambda o: agent.act(o, deterministic=True), task, episodes,
@@ -236,7 +240,11 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
                 raise RunDiverged(f"run {spec.run_id} diverged at step {step}: non-finite {', '.join(bad) or 'return'}")
             roll = {k: _mean_finite([r[k] for r in refills]) for k in ROLLOUT_KEYS}
             elapsed = elapsed_before + time.perf_counter() - t0
-            rows.append(_row(spec, ds, step, final, episodes, ev, losses_now, roll, dyn_record, elapsed, settings))
+            row = _row(spec, ds, step, final, episodes, ev, losses_now, roll, dyn_record, elapsed, settings)
+            # Tables 3-4's statistic: tail evaluations of eval_episodes each; the final one's first
+            # eval_episodes episodes (episode i is seeded seed + i, so they are a normal evaluation)
+            tail_score = float(np.mean(ev["normalized_episodes"][:spec.eval_episodes]))
+            rows.append({**row, "tail": tail, "tail_score": tail_score if tail else math.nan})
             loss_sum = {}
             loss_n, refills = 0, []
             if ckpt_path is not None and not final and step % ckpt_every == 0:
@@ -248,6 +256,14 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     extra = {"samples": samples, "data": {"source": ds.source, "fingerprint": ds.fingerprint, "transitions": len(ds)},
              "dynamics": dyn_record, "settings": settings, "timing": timing, "resumed_from_step": resumed_from}
     return pd.DataFrame(rows), extra
+
+
+def in_tail(spec: RunSpec, step: int) -> bool:
+    """Whether ``step`` is one of the last ``spec.tail_evals`` evaluations, every ``tail_eval_every``
+    (default ``eval_every``) steps, ending at the final step."""
+    every = spec.tail_eval_every or spec.eval_every
+    back = spec.total_steps - step
+    return back >= 0 and back % every == 0 and back // every < spec.tail_evals
 
 
 SAMPLE_ROWS = 2000
@@ -278,7 +294,8 @@ def _row(spec: RunSpec, ds, step, final, episodes, ev, losses, roll, dyn_record,
     return {
         "run_id": spec.run_id, "suite": spec.suite, "task": spec.data.task, "algo": spec.agent.algo,
         "rollout": r.strategy, "n": r.n, "delta": str(r.delta), "u_T": str(r.u_T), "selection": r.selection,
-        "estimator": r.estimator, "lam": float(r.lam), "seed": spec.seed, "profile": spec.profile,
+        "estimator": r.estimator, "lam": float(r.lam), "noise_centre": r.noise_centre,
+        "uncertainty_scope": r.uncertainty_scope, "seed": spec.seed, "profile": spec.profile,
         "config_hash": spec.config_hash, "data_source": ds.source, "data_fingerprint": ds.fingerprint,
         "rollout_length": settings["rollout_length"], "penalty_coef": settings.get("penalty_coef", math.nan),
         "cql_weight": settings.get("cql_weight", math.nan), "adv_weight": settings.get("adv_weight", math.nan),

@@ -123,7 +123,7 @@ def test_bf16_agent_learns_like_fp32_with_fp32_state_and_is_deterministic():
     assert qs[1] != qs[0] and abs(qs[1] - qs[0]) < 0.05 * abs(qs[0]), qs
 
 
-def test_agent_precision_is_validated_and_fp32_keeps_old_hashes():
+def test_agent_precision_is_validated_and_fp32_stays_out_of_the_hash():
     import dataclasses
 
     import pytest
@@ -134,7 +134,11 @@ def test_agent_precision_is_validated_and_fp32_keeps_old_hashes():
     with pytest.raises(OceanBenchError, match="agent precision"):
         AgentConfig(precision="fp16")
     spec = RunSpec()
-    # the default spec's hash from before agent.precision existed (session 4's tree)
-    assert spec.config_hash == "753a4e8d7fcd"
+    # the default spec's hash since the fidelity defaults (issue 17: lr schedule, all-member
+    # uncertainty, bootstrap, noise centre, tail evaluations, ...) changed what a default run does;
+    # fp32 stays out of it (``HASHED_IF_CHANGED``), so a change here means run ids moved
+    assert spec.config_hash == "d5533f175872"
+    d = spec.to_dict()
+    assert d["agent"]["precision"] == "fp32"
     bf16 = dataclasses.replace(spec, agent=AgentConfig(precision="bf16"))
     assert bf16.config_hash != spec.config_hash

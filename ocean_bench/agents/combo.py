@@ -104,7 +104,7 @@ class COMBO(SAC):
             next_a, next_logp, _ = self.actor(next_obs)
             q_next = self.critic_target(next_obs, next_a).amin(0)
             if not self.cfg.cql_deterministic_backup:
-                q_next = q_next - self.log_alpha.exp() * next_logp
+                q_next = q_next - self.alpha() * next_logp
             target = batch["rewards"] + self.cfg.gamma * (1.0 - batch["terminals"]) * q_next
         q = self.critic(obs, act)  # (2, B)
         td = (q - target).square().mean(dim=1).sum()

@@ -19,17 +19,20 @@ step draws a fresh real batch for the NLL term. log T_phi is the density of the 
 under the elites' uniform mixture.
 
 Before training: observation statistics of the dataset and ``bc_epochs`` of behaviour cloning
-(NLL of the dataset's actions under the tanh-Gaussian actor). The normalisation is internal to
+(``bc_objective``: by default, as OfflineRL-Kit's RAMBO, the squared error of an action sampled
+from the actor to the dataset action; "nll": -log pi(a|s) of the dataset action, which leaves the
+policy's std large: ~0.37 against ~0.008 after 50 epochs). The normalisation is internal to
 the agent: actor and critics see (s - mean) / std, every method takes raw observations, so the
 rollout strategies and the evaluation need not know it exists.
 
-Settings are OfflineRL-Kit's run_rambo.py defaults (rollouts every 250 steps, real ratio 0.5,
-adversarial updates of 1000 steps of batch 256 every 1000 steps, Adam 3e-4, 50 BC epochs of batch
-256 at lr 1e-4, adv_weight per task). Differences from its code, on purpose: the mixture density is
+Settings are OfflineRL-Kit's run_rambo.py defaults (rollouts every 250 steps, a model buffer of 20
+refills, real ratio 0.5, adversarial updates of 1000 steps of batch 256 every 1000 steps, Adam 3e-4,
+50 BC epochs of batch 256 at lr 1e-4, alpha lr 3e-4 and target entropy -3, adv_weight per task; its
+own dynamics model: lr 3e-4, holdout 0.1, log-variance bound coefficient 0.001, patience 10, see
+``config.ALGO_DYNAMICS_DEFAULTS``). Differences from its code, on purpose: the mixture density is
 the joint one over the target's dimensions (OfflineRL-Kit mixes each dimension separately and sums
-the logs); the NLL term is the dynamics' own training loss (logvar-bound coefficient
-``DynamicsConfig.logvar_loss_coef``, where OfflineRL-Kit uses 0.001 here); BC batches are shuffled
-every epoch; the model works on raw observations (OfflineRL-Kit normalises the whole buffer).
+the logs); BC batches are shuffled every epoch; the model works on raw observations (OfflineRL-Kit
+normalises the whole buffer; the model's inputs are standardised either way).
 """
 
 from __future__ import annotations
@@ -121,8 +124,12 @@ class RAMBO(SAC):
         self.obs_norm.fit(obs)
         self.bc_losses = self.behaviour_clone(obs, act, generator)
 
-    def bc_loss(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """-E log pi(a|s) over dataset pairs: obs (B, obs_dim) raw, act (B, A) -> scalar."""
+    def bc_loss(self, obs: torch.Tensor, act: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """obs (B, obs_dim) raw, act (B, A) -> scalar: mean of (a~ - a)^2 with a~ ~ pi(.|s)
+        (``bc_objective`` "mse"), or -E log pi(a|s) ("nll")."""
+        if self.cfg.bc_objective == "mse":
+            sampled, _, _ = self.actor(obs, generator)
+            return (sampled - act).square().mean()
         return -actor_log_prob(self.actor.net, self.obs_norm(obs), act).mean()
 
     def behaviour_clone(self, obs: torch.Tensor, act: torch.Tensor,
@@ -139,7 +146,7 @@ class RAMBO(SAC):
             total = torch.zeros((), device=obs.device)
             for b in range(n // bs):
                 idx = perm[b * bs:(b + 1) * bs]
-                loss = self.bc_loss(obs[idx], act[idx])
+                loss = self.bc_loss(obs[idx], act[idx], generator)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()

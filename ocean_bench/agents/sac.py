@@ -1,7 +1,12 @@
 """Soft Actor-Critic (Haarnoja et al. 2018) with OfflineRL-Kit's defaults.
 
 Tanh-Gaussian actor (log-std clamped to [-5, 2]), twin critics evaluated as one batched
-2-member ensemble, Polyak-averaged targets, automatic temperature with target entropy -|A|.
+2-member ensemble, Polyak-averaged targets, automatic temperature with target entropy -|A| (or
+``cfg.target_entropy``). As OfflineRL-Kit's SACPolicy, one step updates the critics, then the actor,
+then the temperature (``cfg.update_order``), alpha is clamped to [0, 1] where it is used
+(``cfg.alpha_clamp``: MOPO and RAMBO, not COMBO), and MOPO's and COMBO's actor lr follows a cosine
+schedule over the run (``cfg.actor_lr_schedule``, see :func:`cosine_lr`). The log-density of the tanh
+squashing is the exact one (OfflineRL-Kit adds 1e-6 inside its log(1 - tanh^2)).
 """
 
 from __future__ import annotations
@@ -13,10 +18,21 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ocean_bench.config import AgentConfig
+from ocean_bench.config import AgentConfig, resolve_agent
 from ocean_bench.nn import EnsembleMLP, bf16_matmuls
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+#: gradient steps per epoch of OfflineRL-Kit's trainer: its lr scheduler steps once per epoch
+STEPS_PER_EPOCH = 1000
+
+
+def cosine_lr(base_lr: float, step: int, total_steps: int, steps_per_epoch: int = STEPS_PER_EPOCH) -> float:
+    """The lr of gradient step ``step`` (1-based) under OfflineRL-Kit's ``CosineAnnealingLR(optim,
+    T_max=epochs)`` stepped after every epoch of ``steps_per_epoch`` steps: epoch e = (step - 1) //
+    steps_per_epoch uses base_lr * (1 + cos(pi * e / T)) / 2, T = ceil(total_steps / steps_per_epoch)."""
+    epochs = max(1, math.ceil(total_steps / steps_per_epoch))
+    epoch = (step - 1) // steps_per_epoch
+    return base_lr * 0.5 * (1.0 + math.cos(math.pi * epoch / epochs))
 
 
 class TanhGaussianActor(nn.Module):
@@ -77,6 +93,7 @@ class SAC:
 
     def __init__(self, cfg: AgentConfig, obs_dim: int, act_dim: int, device: str = "cpu",
                  critic_hidden: tuple[int, ...] | None = None) -> None:
+        cfg = resolve_agent(cfg)
         self.cfg = cfg
         self.device = device
         bf16 = cfg.precision == "bf16"
@@ -84,11 +101,25 @@ class SAC:
         self.critic = TwinCritic(obs_dim, act_dim, critic_hidden or cfg.hidden, hidden_bf16=bf16).to(device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.zeros((), device=device, requires_grad=True)
-        self.target_entropy = -float(act_dim)
+        self.target_entropy = -float(act_dim) if cfg.target_entropy is None else float(cfg.target_entropy)
         self._actor_params = list(self.actor.parameters())
         self.actor_opt = torch.optim.Adam(self._actor_params, lr=cfg.actor_lr, foreach=True)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, foreach=True)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr)
+
+    def alpha(self) -> torch.Tensor:
+        """The temperature used in the losses (detached): exp(log alpha), clamped to [0, 1] when
+        ``cfg.alpha_clamp``."""
+        alpha = self.log_alpha.detach().exp()
+        return alpha.clamp(0.0, 1.0) if self.cfg.alpha_clamp else alpha
+
+    def set_step(self, step: int, total_steps: int) -> None:
+        """Before gradient step ``step`` (1-based) of ``total_steps``: the actor's lr for it. A pure
+        function of the step, so a resumed run continues the schedule exactly."""
+        if self.cfg.actor_lr_schedule == "cosine":
+            lr = cosine_lr(self.cfg.actor_lr, step, total_steps)
+            for group in self.actor_opt.param_groups:
+                group["lr"] = lr
 
     # -- acting --------------------------------------------------------------------------------
     @torch.no_grad()
@@ -121,7 +152,7 @@ class SAC:
     # -- learning ------------------------------------------------------------------------------
     def critic_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
         """Soft Bellman error of both critics."""
-        alpha = self.log_alpha.detach().exp()
+        alpha = self.alpha()
         with torch.no_grad():
             next_a, next_logp, _ = self.actor(batch["next_observations"])
             q_next = self.critic_target(batch["next_observations"], next_a).amin(0) - alpha * next_logp
@@ -133,32 +164,41 @@ class SAC:
     def actor_loss(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         action, logp, _ = self.actor(obs)
         q = self.critic(obs, action).amin(0)
-        return (self.log_alpha.detach().exp() * logp - q).mean(), logp
+        return (self.alpha() * logp - q).mean(), logp
 
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """One gradient step of actor, temperature and critics. Returns detached scalar tensors
-        (no host sync here: the caller decides when to read them)."""
+        """One gradient step of critics, actor and temperature (in ``cfg.update_order``). Returns
+        detached scalar tensors (no host sync here: the caller decides when to read them)."""
+        if self.cfg.update_order == "critic_first":
+            critic_loss, info = self._critic_step(batch)
+            actor_loss = self._actor_and_alpha_step(batch)
+        else:
+            actor_loss = self._actor_and_alpha_step(batch)
+            critic_loss, info = self._critic_step(batch)
+        with torch.no_grad():
+            torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()),
+                                 self.cfg.tau)
+        return {"actor_loss": actor_loss.detach(), "critic_loss": critic_loss.detach(),
+                "alpha": self.alpha(), **info}
+
+    def _critic_step(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict]:
+        critic_loss, info = self.critic_loss(batch)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        return critic_loss, info
+
+    def _actor_and_alpha_step(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         actor_loss, logp = self.actor_loss(batch["observations"])
         self.actor_opt.zero_grad(set_to_none=True)
         # gradients of the actor's parameters only: the critics' would be discarded anyway
         actor_loss.backward(inputs=self._actor_params)
         self.actor_opt.step()
-
         alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
         self.alpha_opt.zero_grad(set_to_none=True)
         alpha_loss.backward()
         self.alpha_opt.step()
-
-        critic_loss, info = self.critic_loss(batch)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
-
-        with torch.no_grad():
-            torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()),
-                                 self.cfg.tau)
-        return {"actor_loss": actor_loss.detach(), "critic_loss": critic_loss.detach(),
-                "alpha": self.log_alpha.detach().exp(), **info}
+        return actor_loss
 
     # -- checkpoints ---------------------------------------------------------------------------
     def state_dict(self) -> dict:

@@ -13,8 +13,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ocean_bench.config import DynamicsConfig
-from ocean_bench.dynamics.uncertainty import get_estimator
+from ocean_bench.config import DynamicsConfig, resolve_dynamics
+from ocean_bench.dynamics.uncertainty import estimate, get_estimator
 from ocean_bench.envs import TerminationFn
 from ocean_bench.nn import EnsembleMLP
 
@@ -25,7 +25,7 @@ class EnsembleDynamics(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, cfg: DynamicsConfig) -> None:
         super().__init__()
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.cfg = cfg
+        self.cfg = resolve_dynamics(cfg)  # None fields: MOPO's (the loop passes its algorithm's, resolved)
         out_dim = obs_dim + 1
         self.net = EnsembleMLP(cfg.num_members, obs_dim + act_dim, 2 * out_dim, cfg.hidden, nn.SiLU)
         self.max_logvar = nn.Parameter(torch.full((1, 1, out_dim), 0.5))
@@ -72,21 +72,31 @@ class ModelStep:
 class DynamicsModel:
     """A trained ensemble plus the env's termination function: what rollouts talk to.
 
-    Rows go through the ensemble in chunks of ``chunk_size`` (4096 measured fastest on a 2-core CPU:
-    128k vs 99k transitions/s at 8192), so activations stay in cache."""
+    Samples come from a random elite per row; the uncertainty estimators see the members of
+    ``uncertainty_scope`` ("all": every member, as OfflineRL-Kit; "elites": the elites only; see
+    :mod:`ocean_bench.dynamics.uncertainty`). Rows go through the ensemble in chunks of ``chunk_size``
+    (4096 measured fastest on a 2-core CPU: 128k vs 99k transitions/s at 8192), so activations stay in
+    cache."""
 
     def __init__(self, ensemble: EnsembleDynamics, termination: TerminationFn, chunk_size: int = 4096,
-                 precision: str = "fp32") -> None:
+                 precision: str = "fp32", uncertainty_scope: str = "all") -> None:
         self.ensemble = ensemble.eval()
         self.termination = termination
         self.chunk_size = chunk_size
         self.precision = precision
+        self.uncertainty_scope = uncertainty_scope
 
     def _forward(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The elites' mean, std (E, B, obs_dim + 1) in fp32; the matmuls in bf16 when asked."""
+        """mean, std (E, B, obs_dim + 1) in fp32 of the scope's members (all, or the elites); the
+        matmuls in bf16 when asked."""
+        members = None if self.uncertainty_scope == "all" else self.ensemble.elites
         with torch.autocast(inputs.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
-            mean, logvar = self.ensemble(inputs, self.ensemble.elites)
+            mean, logvar = self.ensemble(inputs, members)
         return mean.float(), (0.5 * logvar.float()).exp()
+
+    def _rows_of(self, member: torch.Tensor) -> torch.Tensor:
+        """Elite indices (B,) -> their index along the forward's member axis."""
+        return self.ensemble.elites[member] if self.uncertainty_scope == "all" else member
 
     @property
     def num_elites(self) -> int:
@@ -99,12 +109,12 @@ class DynamicsModel:
 
     @torch.no_grad()
     def uncertainty(self, obs: torch.Tensor, act: torch.Tensor, estimator: str) -> torch.Tensor:
-        """(B, obs_dim), (B, act_dim) -> (B,) uncertainty of the elites' next-state heads."""
-        fn = get_estimator(estimator)
+        """(B, obs_dim), (B, act_dim) -> (B,) uncertainty under ``estimator`` and the model's scope."""
+        get_estimator(estimator)
         out = []
         for s in range(0, len(obs), self.chunk_size):
             mean, std = self._forward(torch.cat([obs[s:s + self.chunk_size], act[s:s + self.chunk_size]], dim=-1))
-            out.append(fn(mean[..., :-1], std[..., :-1]))
+            out.append(estimate(estimator, mean, std, self.uncertainty_scope))
         return torch.cat(out)
 
     @torch.no_grad()
@@ -113,19 +123,21 @@ class DynamicsModel:
         """Sample s', r from elite ``member[b]`` for every row b, and compute the estimators.
 
         obs (B, obs_dim), act (B, act_dim), member (B,) long in [0, num_elites)."""
-        fns = {name: get_estimator(name) for name in estimators}
+        for name in estimators:
+            get_estimator(name)
         nxt, rew, unc = [], [], {name: [] for name in estimators}
         for s in range(0, len(obs), self.chunk_size):
             o, a, m = obs[s:s + self.chunk_size], act[s:s + self.chunk_size], member[s:s + self.chunk_size]
             mean, std = self._forward(torch.cat([o, a], dim=-1))
             rows = torch.arange(len(o), device=o.device)
-            mu, sd = mean[m, rows], std[m, rows]
+            k = self._rows_of(m)
+            mu, sd = mean[k, rows], std[k, rows]
             noise = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
             sample = mu + sd * noise
             nxt.append(o + sample[:, :-1])
             rew.append(sample[:, -1])
-            for name, fn in fns.items():
-                unc[name].append(fn(mean[..., :-1], std[..., :-1]))
+            for name in estimators:
+                unc[name].append(estimate(name, mean, std, self.uncertainty_scope))
         next_obs = torch.cat(nxt)
         return ModelStep(next_obs, torch.cat(rew), self.termination(next_obs),
                          {k: torch.cat(v) for k, v in unc.items()})

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from ocean_bench.config import DynamicsConfig, drop_unchanged
+from ocean_bench.config import DynamicsConfig, drop_unchanged, resolve_dynamics
 from ocean_bench.data.dataset import Dataset, cache_dir
 from ocean_bench.dynamics.ensemble import EnsembleDynamics
 from ocean_bench.locks import file_lock
@@ -65,7 +65,10 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
                    device: str = "cpu", progress=None) -> tuple[EnsembleDynamics, dict]:
     """Train until no member improves its holdout MSE by >1% for ``cfg.patience`` epochs
     (or ``cfg.max_epochs``). Each member keeps its best snapshot; the elites are the
-    ``cfg.num_elites`` members with the lowest holdout MSE. Returns (model, training record)."""
+    ``cfg.num_elites`` members with the lowest holdout MSE. With ``cfg.bootstrap`` each member trains
+    on its own resample (with replacement, drawn once) of the training set, in a new order every
+    epoch (OfflineRL-Kit); else on the whole set. Returns (model, training record)."""
+    cfg = resolve_dynamics(cfg)
     gen = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
     inputs, targets = dataset_tensors(ds, device)
@@ -82,8 +85,12 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
     best_state = {k: v.clone() for k, v in model.state_dict().items()}
     epochs_since, epoch, steps = 0, 0, 0
     n_train = len(train_idx)
+    if cfg.bootstrap:
+        member_idx = train_idx[torch.randint(n_train, (E, n_train), generator=gen).to(device)]  # (E, n_train)
+    else:
+        member_idx = train_idx.expand(E, n_train)
     while True:
-        order = torch.stack([train_idx[torch.randperm(n_train, generator=gen).to(device)] for _ in range(E)])
+        order = torch.stack([member_idx[i, torch.randperm(n_train, generator=gen).to(device)] for i in range(E)])
         for b in range(0, n_train, bs):
             idx = order[:, b:b + bs]  # (E, bs): each member its own shuffle
             train_step(model, opt, inputs[idx], targets[idx])
@@ -118,7 +125,8 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
 
 
 def dynamics_cache_key(fingerprint: str, cfg: DynamicsConfig, seed: int) -> str:
-    d = drop_unchanged("dynamics", asdict(cfg))
+    """Of the resolved config: MOPO and COMBO share a model, RAMBO's own settings give its own."""
+    d = drop_unchanged("dynamics", asdict(resolve_dynamics(cfg)))
     d.pop("share_across_seeds")
     blob = json.dumps({"data": fingerprint, "cfg": d, "seed": seed}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]

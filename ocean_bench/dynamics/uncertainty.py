@@ -1,8 +1,18 @@
-"""Uncertainty estimators over the ensemble's Gaussian heads (next-state part only).
+"""Uncertainty estimators over the ensemble's Gaussian heads.
 
-All take ``mean, std`` of shape (E, B, D) -- E ensemble members (the *elites*: only the elites are
-ever used for rollouts, so the estimators see exactly the members that can generate data) -- and
-return (B,).
+All take ``mean, std`` of shape (E, B, D) -- E ensemble members, D output dimensions -- and return
+(B,). Which members and dimensions they see is the rollout's ``uncertainty_scope``
+(:func:`estimate`):
+
+- ``"all"`` (default): all N members, as the paper's max_i over the N models and as OfflineRL-Kit
+  and the original MOPO; ``max_aleatoric`` over the whole output (next state and reward), as they
+  do; ``max_pairwise_diff`` and ``ensemble_std`` over the next-state dimensions (OfflineRL-Kit's
+  pairwise-diff and ensemble_std modes use the next-state means only; the paper does not say).
+- ``"elites"``: the elites only (the members that generate data), next-state dimensions only.
+
+OfflineRL-Kit's "pairwise-diff" is the max distance of a member's mean to the ensemble mean and its
+"ensemble_std" the root of the members' mean variance per dimension (epistemic only); here both follow
+the paper's definitions below.
 
 - ``max_aleatoric``: max_i ||Sigma_i(s, a)||_F with Sigma_i = diag(std_i)  (MOPO, Yu et al. 2020).
 - ``max_pairwise_diff``: max_{i,j} ||mu_i(s, a) - mu_j(s, a)||_2  (MOReL, Kidambi et al. 2020).
@@ -42,6 +52,14 @@ ESTIMATORS: dict[str, Estimator] = {
     "max_pairwise_diff": max_pairwise_diff,
     "ensemble_std": ensemble_std,
 }
+
+
+def estimate(name: str, mean: torch.Tensor, std: torch.Tensor, scope: str = "all") -> torch.Tensor:
+    """u of estimator ``name`` under ``scope``: mean, std (E, B, obs_dim + 1) of [s' - s, r] of the
+    members the scope covers -> (B,). The whole output for max_aleatoric under "all", else next state."""
+    if not (scope == "all" and name == "max_aleatoric"):
+        mean, std = mean[..., :-1], std[..., :-1]
+    return get_estimator(name)(mean, std)
 
 
 def get_estimator(name: str) -> Estimator:

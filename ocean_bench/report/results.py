@@ -2,7 +2,11 @@
 cells (task x algo x rollout x OCEAN parameters), and how many seeds the suite file expects per cell.
 
 Nothing here computes anything the store does not hold: a run's final score is its ``final``
-row; its last-10 score is the mean of its last 10 evaluation rows (the final one included).
+row; its last-10 score is the mean of its ``tail`` rows' ``tail_score`` (the last ``tail_evals``
+evaluations of ``eval_episodes`` each, every ``tail_eval_every`` steps up to the final step: under the
+paper profile every 1000 steps in the last 10k, as OfflineRL-Kit evaluates; the final row counts
+its first ``eval_episodes`` episodes). Runs stored before those columns existed: the mean of the
+last 10 evaluation rows.
 """
 
 from __future__ import annotations
@@ -163,12 +167,13 @@ def load_results(root: Path, suite: str, profile: str | None = None) -> SuiteRes
             notes.append(f"run {run_id} has no final evaluation row; left out")
             continue
         f = fin.iloc[-1]
-        last = g.tail(LAST_N)
+        tail = g[g["tail"].fillna(False).astype(bool)] if "tail" in g else g.iloc[:0]
+        last = tail["tail_score"] if len(tail) else g.tail(LAST_N)["normalized_score_mean"]
         runs.append({"run_id": run_id, "seed": int(f["seed"]), "key": f["key"], "profile": f["profile"],
                      "data_source": f["data_source"], "data_fingerprint": f["data_fingerprint"],
                      "steps": int(f["step"]), "final_episodes": int(f["eval_episodes"]),
                      "final_score": float(f["normalized_score_mean"]),
-                     "last_score": float(last["normalized_score_mean"].mean()), "last_n": len(last)})
+                     "last_score": float(last.mean()), "last_n": len(last)})
         curves.append(pd.DataFrame({"run_id": run_id, "key": [f["key"]] * len(g), "seed": int(f["seed"]),
                                     "step": g["step"].astype(int).to_numpy(),
                                     "score": g["normalized_score_mean"].astype(float).to_numpy()}))

@@ -67,6 +67,18 @@ class RolloutStrategy:
     def step(self, obs: torch.Tensor, policy: Policy, model, generator) -> StepResult:
         raise NotImplementedError
 
+    def noise_centres(self, obs: torch.Tensor, policy: Policy, generator, n: int, sample: torch.Tensor,
+                      mean: torch.Tensor) -> torch.Tensor:
+        """(B, n, A) actions the exploration noise is added to (``cfg.noise_centre``): "mean": the
+        deterministic action ``mean`` (B, A) repeated; "sample": n fresh draws of pi(.|s) per state
+        (n = 1: the given ``sample`` (B, A) itself), so a^e ~ pi^e = pi + N(0, delta^2)."""
+        B, A = mean.shape
+        if self.cfg.noise_centre == "mean" or self.cfg.delta == "random":  # uniform actions need no centre
+            return mean.unsqueeze(1).expand(B, n, A)
+        if n == 1:
+            return sample.unsqueeze(1)
+        return policy(obs.repeat_interleave(n, dim=0), generator)[0].view(B, n, A)
+
     def perturb(self, base_action: torch.Tensor, generator) -> torch.Tensor:
         """base (..., A) -> clip(base + N(0, delta^2), -1, 1), or U[-1, 1] when delta = "random"."""
         if self.cfg.delta == "random":

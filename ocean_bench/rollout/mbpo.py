@@ -1,8 +1,9 @@
 """MBPO's k-step rollout (Janner et al. 2019) and the two ablation variants of OCEAN's Figure 3.
 
 - ``mbpo``: a ~ pi(.|s), one random elite per row, store everything.
-- ``noise``: the policy action plus N(0, delta^2) (or a uniform action when delta = "random"),
-  no constraints (Figure 3a).
+- ``noise``: the action OCEAN perturbs (``noise_centre``: a fresh policy sample, or the deterministic
+  action) plus N(0, delta^2), or a uniform action when delta = "random"; no constraints (Figure 3a:
+  "both action noise and OCEAN employ Gaussian noise with std 0.5").
 - ``truncation``: MBPO with OCEAN's truncation rule only: a row whose u(s, a) > lambda * u_max
   stores nothing and its trajectory stops (Figure 3b).
 """
@@ -38,7 +39,8 @@ class NoiseRollout(MBPORollout):
     name = "noise"
 
     def action(self, obs, policy, generator):
-        return self.perturb(super().action(obs, policy, generator), generator)
+        sample, mean = policy(obs, generator)
+        return self.perturb(self.noise_centres(obs, policy, generator, 1, sample, mean)[:, 0], generator)
 
 
 class TruncationRollout(MBPORollout):

@@ -2,8 +2,13 @@
 
 For the B live states s_j of a rollout step, with n exploration actions each:
 
-1. a_j ~ pi(.|s_j); a^e_ij = clip(pi(s_j) + eps_i, -1, 1), eps_i ~ N(0, delta^2), where pi(s_j) is
-   the policy's deterministic (mean) action; with delta = "random", a^e_ij ~ U[-1, 1].
+1. a_j ~ pi(.|s_j); a^e_ij = clip(c_ij + eps_i, -1, 1), eps_i ~ N(0, delta^2) (Eq. 4). The centre
+   c_ij (``noise_centre``) is by default a fresh sample of pi(.|s_j) per exploration action: the
+   paper's exploration policy pi^e is "obtained by adding Gaussian noise ... to the original
+   policy pi", which "is also modeled using a Gaussian distribution" whose variance "is
+   significantly smaller than that of the added Gaussian noise" -- a comparison that only matters
+   if pi's own sampling is part of a^e. ``noise_centre = "mean"``: c_ij = the deterministic action.
+   With delta = "random", a^e_ij ~ U[-1, 1].
 2. One random elite per state serves its policy row and its n exploration rows; all B * (n + 1)
    rows go through one ensemble forward. U = u(s, a) under ``cfg.estimator``.
 3. Truncation: U(s_j, a_j) > lambda * u_max -> the trajectory stops, nothing is stored.
@@ -40,7 +45,7 @@ class OceanRollout(RolloutStrategy):
     def step(self, obs, policy, model, generator) -> StepResult:
         B, n = len(obs), self.cfg.n
         a_pi, a_mean = policy(obs, generator)
-        a_explore = self.perturb(a_mean.unsqueeze(1).expand(B, n, a_mean.shape[-1]), generator)
+        a_explore = self.perturb(self.noise_centres(obs, policy, generator, n, a_pi, a_mean), generator)
         actions = torch.cat([a_pi.unsqueeze(1), a_explore], dim=1)            # (B, n+1, A)
         member = model.random_members(B, generator).repeat_interleave(n + 1)  # same model per state
         obs_rep = obs.repeat_interleave(n + 1, dim=0)

@@ -1,10 +1,12 @@
-"""Batched ensemble layers shared by the dynamics model and the twin critics."""
+"""The networks: batched ensemble layers (the dynamics model, the twin critics) and the tanh-Gaussian
+actor (SAC's policy, and the behaviour snapshots the built-in datasets are rolled out with)."""
 
 from __future__ import annotations
 
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -58,3 +60,38 @@ class EnsembleMLP(nn.Module):
     @property
     def layers(self) -> list[EnsembleLinear]:
         return [*self.hidden, self.out]
+
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+class TanhGaussianActor(nn.Module):
+    """SAC's policy: an MLP trunk and a head giving the mean and log-std of a Gaussian squashed by
+    tanh. ``hidden_bf16``: the trunk's matmuls in bf16, the head in fp32."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], hidden_bf16: bool = False) -> None:
+        super().__init__()
+        self.hidden_bf16 = hidden_bf16
+        layers, d = [], obs_dim
+        for h in hidden:
+            layers += [nn.Linear(d, h), nn.ReLU()]
+            d = h
+        self.trunk = nn.Sequential(*layers)
+        self.head = nn.Linear(d, 2 * act_dim)
+
+    def gaussian(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """obs (B, obs_dim) -> mean (B, A) and clamped log-std (B, A) of the pre-tanh Gaussian."""
+        mu, log_std = self.head(bf16_matmuls(self.trunk, obs, self.hidden_bf16)).chunk(2, dim=-1)
+        return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def forward(self, obs: torch.Tensor, generator: torch.Generator | None = None):
+        """obs (B, obs_dim) -> sampled action (B, A), its log-prob (B,), deterministic action (B, A)."""
+        mu, log_std = self.gaussian(obs)
+        std = log_std.exp()
+        eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
+        pre = mu + std * eps
+        action = torch.tanh(pre)
+        # log N(pre; mu, std) - sum log(1 - tanh(pre)^2), the latter in a stable form
+        log_prob = (-0.5 * eps.square() - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        log_prob = log_prob - (2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1)
+        return action, log_prob, torch.tanh(mu)

@@ -9,7 +9,6 @@ import torch
 from typer.testing import CliRunner
 
 from ocean_bench import OceanBenchError
-from ocean_bench.agents.sac import TanhGaussianActor
 from ocean_bench.cli import app
 from ocean_bench.config import AgentConfig
 from ocean_bench.data.behaviour import (
@@ -26,6 +25,7 @@ from ocean_bench.data.policy_data import generate_policy_data, policy_key
 from ocean_bench.data.snapshots import actor_from_state, load_snapshot, save_snapshot, snapshot_state
 from ocean_bench.data.tasks import all_task_names
 from ocean_bench.envs import hopper_terminated
+from ocean_bench.nn import TanhGaussianActor
 
 TINY = {"start_steps": 50, "eval_every": 40, "checkpoint_every": 40, "eval_episodes": 1,
         "buffer_capacity": 100, "agent": AgentConfig(hidden=(32, 32))}

@@ -3,8 +3,9 @@ import math
 import torch
 
 from ocean_bench.agents.mopo import MOPO
-from ocean_bench.agents.sac import SAC, TanhGaussianActor
+from ocean_bench.agents.sac import SAC
 from ocean_bench.config import AgentConfig
+from ocean_bench.nn import TanhGaussianActor
 
 
 def test_tanh_gaussian_log_prob_matches_change_of_variables():

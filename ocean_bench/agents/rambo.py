@@ -39,11 +39,12 @@ import math
 import torch
 from torch import nn
 
-from ocean_bench.agents.sac import SAC, TanhGaussianActor
+from ocean_bench.agents.sac import SAC
 from ocean_bench.config import AgentConfig
 from ocean_bench.dynamics.ensemble import EnsembleDynamics
 from ocean_bench.dynamics.train import ensemble_loss
 from ocean_bench.envs import TerminationFn
+from ocean_bench.nn import TanhGaussianActor
 
 
 class ObsNormalizer(nn.Module):

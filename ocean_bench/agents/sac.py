@@ -1,53 +1,19 @@
 """Soft Actor-Critic (Haarnoja et al. 2018) with OfflineRL-Kit's defaults.
 
-Tanh-Gaussian actor (log-std clamped to [-5, 2]), twin critics evaluated as one batched
-2-member ensemble, Polyak-averaged targets, automatic temperature with target entropy -|A|.
+Tanh-Gaussian actor (:class:`~ocean_bench.nn.TanhGaussianActor`, log-std clamped to [-5, 2]), twin
+critics evaluated as one batched 2-member ensemble, Polyak-averaged targets, automatic temperature
+with target entropy -|A|.
 """
 
 from __future__ import annotations
 
 import copy
-import math
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from ocean_bench.config import AgentConfig
-from ocean_bench.nn import EnsembleMLP, bf16_matmuls
-
-LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
-
-
-class TanhGaussianActor(nn.Module):
-    """``hidden_bf16``: the trunk's matmuls in bf16, the head in fp32."""
-
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], hidden_bf16: bool = False) -> None:
-        super().__init__()
-        self.hidden_bf16 = hidden_bf16
-        layers, d = [], obs_dim
-        for h in hidden:
-            layers += [nn.Linear(d, h), nn.ReLU()]
-            d = h
-        self.trunk = nn.Sequential(*layers)
-        self.head = nn.Linear(d, 2 * act_dim)
-
-    def gaussian(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """obs (B, obs_dim) -> mean (B, A) and clamped log-std (B, A) of the pre-tanh Gaussian."""
-        mu, log_std = self.head(bf16_matmuls(self.trunk, obs, self.hidden_bf16)).chunk(2, dim=-1)
-        return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
-
-    def forward(self, obs: torch.Tensor, generator: torch.Generator | None = None):
-        """obs (B, obs_dim) -> sampled action (B, A), its log-prob (B,), deterministic action (B, A)."""
-        mu, log_std = self.gaussian(obs)
-        std = log_std.exp()
-        eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
-        pre = mu + std * eps
-        action = torch.tanh(pre)
-        # log N(pre; mu, std) - sum log(1 - tanh(pre)^2), the latter in a stable form
-        log_prob = (-0.5 * eps.square() - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        log_prob = log_prob - (2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1)
-        return action, log_prob, torch.tanh(mu)
+from ocean_bench.nn import EnsembleMLP, TanhGaussianActor
 
 
 class TwinCritic(nn.Module):

@@ -1,6 +1,6 @@
 """Behaviour-policy actor snapshots: small fp16 files, and the shipped per-env records.
 
-A snapshot is the actor of the project's SAC (:class:`~ocean_bench.agents.sac.TanhGaussianActor`)
+A snapshot is the actor of the project's SAC (:class:`~ocean_bench.nn.TanhGaussianActor`)
 only, its weights stored as float16 (a hidden [256, 256] actor is ~145 kB). It is written with
 ``torch.save`` and read with ``weights_only=True``; the weights are cast back to float32 on load,
 so a loaded snapshot is exactly the policy that was evaluated when the snapshot was taken
@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 
 from ocean_bench import OceanBenchError
-from ocean_bench.agents.sac import TanhGaussianActor
+from ocean_bench.nn import TanhGaussianActor
 
 FORMAT = "ocean-bench-actor-v1"
 RECORD = "behaviour.json"

@@ -72,12 +72,12 @@ def data_list(
 ) -> None:
     """Every task and the data present for it: transitions, episodes, normalized score of the data
     (for a full-size built-in set not generated here yet: the numbers recorded when it was made)."""
-    from ocean_bench.data.builtin import builtin_path, recorded_fingerprints
+    from ocean_bench.data.builtin import builtin_missing, builtin_path, recorded_fingerprints
     from ocean_bench.data.d4rl import d4rl_dir, d4rl_filename, d4rl_path, summarize_d4rl
     from ocean_bench.data.dataset import cache_dir
     from ocean_bench.data.minari import minari_id, minari_present, minari_root, summarize_minari
     from ocean_bench.data.policy_data import policy_key
-    from ocean_bench.data.tasks import all_task_names, builtin_missing, get_task
+    from ocean_bench.data.tasks import all_task_names, get_task
 
     table = Table(title="datasets (score: mean D4RL-normalized return of the data's own episodes)",
                   box=box.SIMPLE_HEAD, pad_edge=False, padding=(0, 1, 0, 0),
@@ -235,9 +235,9 @@ def data_generate(
     """Generate (or find in the cache) built-in datasets and print each one's measured normalized score
     and fingerprint, and whether that fingerprint is the recorded one."""
     from ocean_bench.data import builtin
-    from ocean_bench.data.builtin import builtin_path, load_builtin
+    from ocean_bench.data.builtin import builtin_missing, builtin_path, load_builtin
     from ocean_bench.data.policy_data import default_size
-    from ocean_bench.data.tasks import all_task_names, builtin_missing, get_task
+    from ocean_bench.data.tasks import all_task_names, get_task
 
     try:
         tasks = all_task_names() if task == "all" else [get_task(task).name]

@@ -107,9 +107,9 @@ def test_every_shipped_builtin_set_has_a_recorded_fingerprint(monkeypatch):
     """The package's record is kept in step with its snapshots: each full-size set that the shipped
     behaviour files can generate (random: every env with files) has a fingerprint under its current
     cache name (which changes with the snapshots), so a re-export without re-recording fails here."""
-    from ocean_bench.data.builtin import builtin_path, recorded_fingerprints
+    from ocean_bench.data.builtin import builtin_missing, builtin_path, recorded_fingerprints
     from ocean_bench.data.snapshots import behaviour_dir
-    from ocean_bench.data.tasks import all_task_names, builtin_missing
+    from ocean_bench.data.tasks import all_task_names
 
     monkeypatch.delenv("OCEAN_BENCH_BEHAVIOUR_DIR", raising=False)
     shipped_envs = {p.parent.name for p in behaviour_dir().glob("*/behaviour.json")}

@@ -78,6 +78,21 @@ def builtin_path(task: str, size: int | None = None, seed: int = 0) -> Path:
     return folder / f"builtin-{task}-n{size or default_size(task)}-s{seed}-p{policy_key(task)}.npz"
 
 
+def builtin_missing(name: str) -> str | None:
+    """None when the built-in dataset ``name`` can be generated here, else the one-line reason
+    (the missing behaviour file and the command that makes it)."""
+    from ocean_bench.data.snapshots import require_shipped
+
+    task = get_task(name)
+    if task.kind == "random":
+        return None
+    try:
+        require_shipped(task.env, task.kind)
+    except OceanBenchError as exc:
+        return str(exc)
+    return None
+
+
 #: recorded fingerprints of generated built-in datasets, in the shipped behaviour folder
 FINGERPRINTS = "fingerprints.json"
 

@@ -15,7 +15,7 @@ from ocean_bench import OceanBenchError
 ENVS = ("halfcheetah", "hopper", "walker2d")
 DATASET_KINDS = ("random", "medium", "medium-replay", "medium-expert", "expert")
 #: Kinds the built-in generator produces. random needs nothing; the others need the env's shipped
-#: behaviour snapshots (``ocean_bench/behaviour/<env>/``, see :func:`builtin_missing`).
+#: behaviour snapshots (``ocean_bench/behaviour/<env>/``, see :func:`ocean_bench.data.builtin.builtin_missing`).
 BUILTIN_KINDS = DATASET_KINDS
 
 
@@ -105,17 +105,3 @@ def task_hparams(name: str) -> TaskHparams:
         source_task=key,
     )
 
-
-def builtin_missing(name: str) -> str | None:
-    """None when the built-in dataset ``name`` can be generated here, else the one-line reason
-    (the missing behaviour file and the command that makes it)."""
-    from ocean_bench.data.snapshots import require_shipped
-
-    task = get_task(name)
-    if task.kind == "random":
-        return None
-    try:
-        require_shipped(task.env, task.kind)
-    except OceanBenchError as exc:
-        return str(exc)
-    return None

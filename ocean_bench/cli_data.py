@@ -286,7 +286,7 @@ def data_train_behaviour(
     checkpoints into the cache; rerun to continue from the checkpoint (same numbers)."""
     import torch
 
-    from ocean_bench.data.behaviour import BehaviourConfig, format_eval, run_dir, train_behaviour
+    from ocean_bench.behaviour_policy import BehaviourConfig, format_eval, run_dir, train_behaviour
 
     torch.set_num_threads(threads)
     cfg = BehaviourConfig(env=env, total_steps=steps, seed=seed)
@@ -323,7 +323,7 @@ def data_train_behaviour(
 
 def _export(env: str, dest: Path | None = None, fraction: float = 1 / 3, replay_snapshots: int = 5,
             medium_target: float | None = None, expert: bool = True) -> None:
-    from ocean_bench.data.behaviour import export_behaviour
+    from ocean_bench.behaviour_policy import export_behaviour
 
     try:
         rec = export_behaviour(env, dest, fraction, replay_snapshots, medium_target, expert)

@@ -9,9 +9,7 @@ import torch
 from typer.testing import CliRunner
 
 from ocean_bench import OceanBenchError
-from ocean_bench.cli import app
-from ocean_bench.config import AgentConfig
-from ocean_bench.data.behaviour import (
+from ocean_bench.behaviour_policy import (
     BehaviourConfig,
     export_behaviour,
     first_reaching,
@@ -19,6 +17,8 @@ from ocean_bench.data.behaviour import (
     run_dir,
     train_behaviour,
 )
+from ocean_bench.cli import app
+from ocean_bench.config import AgentConfig
 from ocean_bench.data.builtin import builtin_path, load_builtin
 from ocean_bench.data.dataset import FIELDS
 from ocean_bench.data.policy_data import generate_policy_data, policy_key
@@ -73,7 +73,7 @@ def test_resume_is_exact(tmp_path, monkeypatch):
     after = torch.load(run_dir("hopper") / "state.pt", weights_only=True)
     assert after["step"] == 170 and after["total_steps"] == 150
     assert torch.equal(after["agent"]["log_alpha"], state["agent"]["log_alpha"])
-    from ocean_bench.data.behaviour import read_history
+    from ocean_bench.behaviour_policy import read_history
 
     step, _, _, budget = read_history("hopper")
     assert step >= budget
@@ -256,7 +256,7 @@ def test_export_without_expert_keeps_expert_kinds_unavailable(shipped, tmp_path,
 def test_expert_is_the_best_stochastic_policy_among_near_best_snapshots(shipped):
     """expert.pt: of the snapshots within 0.9 x the best deterministic score, the one whose
     stochastic policy (which samples the expert data) scores best; scores are seeded."""
-    from ocean_bench.data.behaviour import EXPERT_CANDIDATES_WITHIN, choose_expert, read_history, stochastic_score
+    from ocean_bench.behaviour_policy import EXPERT_CANDIDATES_WITHIN, choose_expert, read_history, stochastic_score
 
     rec = json.loads((shipped / "hopper" / "behaviour.json").read_text())
     _, history, _, _ = read_history("hopper")
@@ -274,7 +274,7 @@ def test_expert_is_the_best_stochastic_policy_among_near_best_snapshots(shipped)
 
 
 def test_medium_is_the_first_snapshot_whose_stochastic_policy_reaches_a_third_of_the_expert(shipped):
-    from ocean_bench.data.behaviour import STOCHASTIC_EPISODES, read_history, stochastic_score
+    from ocean_bench.behaviour_policy import STOCHASTIC_EPISODES, read_history, stochastic_score
 
     for env in ("hopper", "halfcheetah"):
         rec = json.loads((shipped / env / "behaviour.json").read_text())

@@ -4,7 +4,7 @@ A snapshot is the actor of the project's SAC (:class:`~ocean_bench.nn.TanhGaussi
 only, its weights stored as float16 (a hidden [256, 256] actor is ~145 kB). It is written with
 ``torch.save`` and read with ``weights_only=True``; the weights are cast back to float32 on load,
 so a loaded snapshot is exactly the policy that was evaluated when the snapshot was taken
-(:mod:`ocean_bench.data.behaviour` evaluates the fp16 round trip, not the fp32 training actor).
+(:mod:`ocean_bench.behaviour_policy` evaluates the fp16 round trip, not the fp32 training actor).
 
 Shipped files live in ``ocean_bench/behaviour/<env>/`` (or ``$OCEAN_BENCH_BEHAVIOUR_DIR/<env>/``):
 

@@ -1,10 +1,10 @@
 """Behaviour-policy actor snapshots: small fp16 files, and the shipped per-env records.
 
-A snapshot is the actor of the project's SAC (:class:`~ocean_bench.agents.sac.TanhGaussianActor`)
+A snapshot is the actor of the project's SAC (:class:`~ocean_bench.nn.TanhGaussianActor`)
 only, its weights stored as float16 (a hidden [256, 256] actor is ~145 kB). It is written with
 ``torch.save`` and read with ``weights_only=True``; the weights are cast back to float32 on load,
 so a loaded snapshot is exactly the policy that was evaluated when the snapshot was taken
-(:mod:`ocean_bench.data.behaviour` evaluates the fp16 round trip, not the fp32 training actor).
+(:mod:`ocean_bench.behaviour_policy` evaluates the fp16 round trip, not the fp32 training actor).
 
 Shipped files live in ``ocean_bench/behaviour/<env>/`` (or ``$OCEAN_BENCH_BEHAVIOUR_DIR/<env>/``):
 
@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 
 from ocean_bench import OceanBenchError
-from ocean_bench.agents.sac import TanhGaussianActor
+from ocean_bench.nn import TanhGaussianActor
 
 FORMAT = "ocean-bench-actor-v1"
 RECORD = "behaviour.json"

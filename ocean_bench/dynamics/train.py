@@ -61,6 +61,16 @@ def holdout_mse(model: EnsembleDynamics, inputs: torch.Tensor, targets: torch.Te
     return (mean - targets).square().mean(dim=(1, 2))
 
 
+def member_indices(train_idx: torch.Tensor, num_members: int, bootstrap: bool,
+                   generator: torch.Generator) -> torch.Tensor:
+    """(n,) training-set indices -> (E, n): each member's training rows. ``bootstrap``: n draws with
+    replacement per member (OfflineRL-Kit's ``randint(train_size, (E, train_size))``); else all rows."""
+    n = len(train_idx)
+    if not bootstrap:
+        return train_idx.expand(num_members, n)
+    return train_idx[torch.randint(n, (num_members, n), generator=generator).to(train_idx.device)]
+
+
 def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, act_dim: int,
                    device: str = "cpu", progress=None) -> tuple[EnsembleDynamics, dict]:
     """Train until no member improves its holdout MSE by >1% for ``cfg.patience`` epochs
@@ -85,10 +95,7 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
     best_state = {k: v.clone() for k, v in model.state_dict().items()}
     epochs_since, epoch, steps = 0, 0, 0
     n_train = len(train_idx)
-    if cfg.bootstrap:
-        member_idx = train_idx[torch.randint(n_train, (E, n_train), generator=gen).to(device)]  # (E, n_train)
-    else:
-        member_idx = train_idx.expand(E, n_train)
+    member_idx = member_indices(train_idx, E, cfg.bootstrap, gen)
     while True:
         order = torch.stack([member_idx[i, torch.randperm(n_train, generator=gen).to(device)] for i in range(E)])
         for b in range(0, n_train, bs):

@@ -17,8 +17,11 @@ DEFAULT_PARAMS = {"n": 10, "delta": "0.5", "u_T": "mean", "selection": "min", "e
 
 def write_synthetic_run(root: Path, suite: str, task: str, algo: str, rollout: str, seed: int,
                         scores: list[float], profile: str = "paper", source: str = "d4rl",
-                        fingerprint: str = "f00dfeed00000000", steps: int = 1000, **params) -> str:
-    """One run whose evaluations at steps, 2*steps, ... score ``scores`` (the last one final)."""
+                        fingerprint: str = "f00dfeed00000000", steps: int = 1000, rollout_stats: dict | None = None,
+                        **params) -> str:
+    """One run whose evaluations at steps, 2*steps, ... score ``scores`` (the last one final).
+    ``rollout_stats``: store columns (rollout_length, rollout_mean_length, ...) -> a value for every row or
+    a list with one value per row; None: the rows have no rollout columns (an older store)."""
     p = {**DEFAULT_PARAMS, **params}
     run_id = f"{task}-{algo}-{rollout}-" + "-".join(f"{k}{v}" for k, v in params.items()) + f"-s{seed}-{profile}"
     rows = []
@@ -30,7 +33,8 @@ def write_synthetic_run(root: Path, suite: str, task: str, algo: str, rollout: s
                      "seed": seed, "profile": profile, "config_hash": "0" * 12, "data_source": source,
                      "data_fingerprint": fingerprint, "step": (i + 1) * steps, "final": final,
                      "eval_episodes": 100 if final else 10, "normalized_score_mean": float(score),
-                     "normalized_score_std": 1.0, "return_mean": 10.0 * score, "wall_time_s": 1.0 + i})
+                     "normalized_score_std": 1.0, "return_mean": 10.0 * score, "wall_time_s": 1.0 + i,
+                     **{c: (v[i] if isinstance(v, list) else v) for c, v in (rollout_stats or {}).items()}})
     write_run(root, suite, run_id, pd.DataFrame(rows))
     return run_id
 

@@ -83,8 +83,9 @@ def test_table1_average_row(table1):
     # MOPO: 8 of 9 tasks, mean of 40..54 step 2 = 47; partial, so no std, no difference, not bold
     assert avg[1].text == "47.0 [8/9 tasks]" and not avg[1].bold
     assert avg[2].text == "77.4 (5.9)" and avg[3].text == "—"
-    # OCEAN: all tasks; (522 - 64 + 61.5) / 9; std over the 3 common seeds of their task averages
-    assert avg[4].text == "57.7 (0.8) [3/8 seeds]" and avg[4].bold
+    # OCEAN: all tasks; (522 - 64 + 61.5) / 9; std as the paper's: sqrt(8 * 5.25 + 2/3) / 9 = 0.73;
+    # hopper-m-e has 3 of 8 seeds
+    assert avg[4].text == "57.7 (0.7) [3/8 seeds]" and avg[4].bold
     assert avg[5].text == "92.5 (2.7)" and avg[5].bold
     assert avg[6].text == f"{(522 - 2.5) / 9 - 92.5:+.1f}"
     assert [e.text for e in avg[7:]] == ["80.35", "75.71", "79.13"]
@@ -95,7 +96,7 @@ def test_table1_caption_and_formats(table1):
     res = table1
     g = _grid(res, "table1")
     assert "final evaluation row" in g.caption and "paper profile" in g.caption
-    assert "NOT the paper protocol" not in g.caption
+    assert "NOT the paper protocol" not in g.caption and "Δ only where" not in g.caption  # all D4RL
     assert "d4rl f00dfeed00000000" in g.caption and "seeds per cell: 8 expected, 0-8 in the store" in g.caption
     md = markdown(g)
     assert "| hopper-m | 42.0 (2.3) | 31.4 (25.7) | +10.6 | **52.0 (2.3)** | **87.4 (22.8)** |" in md
@@ -320,3 +321,121 @@ def test_cli_errors_and_file_list(smoke_store, tmp_path):
     r = runner.invoke(app, ["report", "mini4", "--results", str(root), "--out", str(out)])
     assert r.exit_code == 0, r.output
     assert str(out / "mini4" / "index.html") in r.stdout.splitlines()
+
+
+# --- the paper's Average std, its duplicated cells, Δ only on D4RL data, rollout statistics ----------
+
+
+def _paper_csv() -> list[dict]:
+    import csv
+    from importlib import resources
+
+    text = resources.files("ocean_bench.reference").joinpath("ocean_paper_results.csv").read_text()
+    return list(csv.DictReader(text.splitlines()))
+
+
+def test_paper_average_std_is_root_summed_variance_over_tasks():
+    """Each of the paper's six Average stds (Tables 1-2) is sqrt(sum_t sigma_t^2) / 9 of its task rows to
+    the printed digit (not, e.g., the mean of the stds); the mean is the mean of its task means."""
+    rows = _paper_csv()
+    averages = [r for r in rows if r["task"] == "average" and r["score_std"]]
+    assert len(averages) == 6
+    for a in averages:
+        tasks = [r for r in rows if (r["table"], r["algo"], r["ocean"]) == (a["table"], a["algo"], a["ocean"])
+                 and r["task"] in PAPER_TASKS]
+        assert len(tasks) == 9
+        stds = [float(r["score_std"]) for r in tasks]
+        assert f"{stats.average_std(stds):.1f}" == f"{float(a['score_std']):.1f}", a
+        assert f"{np.mean(stds):.1f}" != f"{float(a['score_std']):.1f}"
+        assert f"{np.mean([float(r['score_mean']) for r in tasks]):.1f}" == f"{float(a['score_mean']):.1f}"
+
+
+@pytest.fixture
+def two_tasks(tmp_path, monkeypatch):
+    """MOPO and MOPO+OCEAN on hopper-m and walker2d-m, 2 seeds; MOPO's seeds are anti-correlated across the
+    tasks (40, 50 and 50, 40), so every seed's task average is 45 and the std of per-seed averages is 0."""
+    monkeypatch.chdir(tmp_path)
+    write_suite_file(tmp_path, "two", """
+profile = "paper"
+seeds = 2
+[[matrix]]
+task = ["hopper-medium-v2", "walker2d-medium-v2"]
+algo = ["mopo"]
+rollout = ["mbpo", "ocean"]
+""")
+    root = tmp_path / "results"
+
+    def write(ocean_walker_source: str = "d4rl", source: str = "d4rl") -> None:
+        for task, mopo in (("hopper-medium-v2", (40.0, 50.0)), ("walker2d-medium-v2", (50.0, 40.0))):
+            for seed in (0, 1):
+                write_synthetic_run(root, "two", task, "mopo", "mbpo", seed, [mopo[seed]], source=source)
+                write_synthetic_run(root, "two", task, "mopo", "ocean", seed, [60.0 + seed], source=(
+                    ocean_walker_source if task == "walker2d-medium-v2" else source))
+    return root, write
+
+
+def test_our_average_std_is_the_papers_formula(two_tasks):
+    root, write = two_tasks
+    write()
+    avg = _row(_grid(load_results(root, "two"), "table1"), "Average")["_"]
+    # MOPO: per-task stds 5 and 5 -> sqrt(25 + 25) / 2 = 3.54 (the per-seed averages would give 0.0)
+    assert avg[1].text == "45.0 (3.5)"
+    assert avg[4].text == "60.5 (0.4)"  # per-task stds 0.5 and 0.5 -> sqrt(0.5) / 2 = 0.35
+
+
+def test_delta_only_where_the_data_are_d4rls(two_tasks):
+    root, write = two_tasks
+    write(ocean_walker_source="builtin")  # MOPO+OCEAN walker2d-m on built-in data, the rest D4RL
+    g = _grid(load_results(root, "two"), "table1")
+    assert g.header == ["Task", "MOPO", "paper", "Δ", "MOPO+OCEAN", "paper", "Δ", "CQL (paper)",
+                        "TD3+BC (paper)", "IQL (paper)"]
+    hopper, walker = _row(g, "hopper-m")["_"], _row(g, "walker2d-m")["_"]
+    assert hopper[6].text == f"{60.5 - 87.4:+.1f}" and walker[3].text == f"{45.0 - 87.3:+.1f}"
+    assert walker[4].text == "60.5 (0.5)" and walker[5].text == "89.9 (2.1)" and walker[6].text == "—"
+    assert "on builtin data a difference would compare different datasets" in g.caption
+    # all built-in: no Δ column at all, the paper's numbers still shown
+    write(source="builtin", ocean_walker_source="builtin")
+    g = _grid(load_results(root, "two"), "table1")
+    assert g.header == ["Task", "MOPO", "paper", "MOPO+OCEAN", "paper", "CQL (paper)", "TD3+BC (paper)",
+                        "IQL (paper)"]
+    assert "Δ only where our data are D4RL's" in g.caption and "Δ" not in markdown(g).split("\n")[2]
+
+
+def test_paper_duplicated_cells_found_in_the_csv():
+    """Groups of published cells with the same mean (std), recomputed here from the CSV by brute force."""
+    from ocean_bench.report.paper import duplicated_cells
+
+    groups: dict = {}
+    for r in _paper_csv():
+        if r["score_std"] and r["task"] != "average":
+            groups.setdefault((float(r["score_mean"]), float(r["score_std"])), []).append(
+                (r["table"], r["algo"], r["value"]))
+    expected = {k: v for k, v in groups.items() if len(v) > 1}
+    found = {(d.mean, d.std): [(p.where[0], p.where[1], p.where[5]) for p in d.cells] for d in duplicated_cells()}
+    assert found == expected
+    # the two the issue names: 90.7 (3.3) in Table 1, Table 3 'mean' and Table 4 delta = 1; and COMBO+OCEAN
+    # walker2d-m-r of Table 2 = Table 3 u_T = 2
+    assert found[90.7, 3.3] == [("table1", "mopo", ""), ("table3", "mopo", "mean"), ("table4", "mopo", "1")]
+    assert ("table2", "combo", "") in found[76.4, 17.2] and ("table3", "combo", "2") in found[76.4, 17.2]
+    text = {(d.mean, d.std): d.text for d in duplicated_cells()}
+    assert "differ in δ and gradient steps" in text[90.7, 3.3] and "differ in u_T and δ" in text[76.4, 17.2]
+    assert "one setting printed twice (consistent)" in text[74.5, 12.0]
+
+
+def test_duplicate_notes_under_the_tables_that_show_them(table1, grid_store, tmp_path):
+    (note,) = _grid(table1, "table1").notes  # Table 1 shows one duplicated cell: MOPO+OCEAN walker2d-m-r
+    assert note.startswith("The paper prints 90.7 (3.3) for MOPO+OCEAN walker2d-m-r in Table 1")
+    md = markdown(_grid(table1, "table1"))
+    assert md.endswith(f"*Paper note.* {note}\n")
+    from ocean_bench.report.formats import tex_escape
+
+    assert r"\textit{Paper note.} " + tex_escape(note) in latex(_grid(table1, "table1"), "t")
+    # Table 3 of MOPO only: the MOPO group, not the COMBO / RAMBO ones
+    (note3,) = _grid(load_results(grid_store, "grid3"), "table3").notes
+    assert note3 == note
+    out = write_report(grid_store, "grid3", tmp_path / "rep")
+    page = next(p for p in out if p.name == "index.html").read_text()
+    assert "<i>Paper note.</i> The paper prints 90.7 (3.3)" in page
+    # a table without paper cells has no note
+    assert _grid(load_results(grid_store, "grid3"), "table3").notes and not [
+        t for t in build_tables(load_results(grid_store, "grid3")) if t.notes and not t.paper]

@@ -18,7 +18,7 @@ from ocean_bench.report.paper import ABLATION_TASK, ALGO_LABELS, task_order
 from ocean_bench.report.provenance import describe
 from ocean_bench.report.results import DEFAULTS, CellKey, SuiteResults
 from ocean_bench.report.summary import MethodAggregate
-from ocean_bench.report.tables import method_sort
+from ocean_bench.report.tables import method_sort, rollout_caption, rollout_texts
 
 BAND = "shaded: mean +- one std over seeds"
 ROLLOUT_COLORS = {"mbpo": "#4C72B0", "ocean": "#DD8452", "noise": "#55A868", "truncation": "#8172B3"}
@@ -53,14 +53,19 @@ def _steps(x: float, _pos=None) -> str:
     return f"{x / 1e3:g}k" if abs(x) >= 1e3 else f"{x:g}"
 
 
-def _draw(ax, res: SuiteResults, keys: list[CellKey], labels: list[str], colors: list[str]) -> None:
+def _draw(ax, res: SuiteResults, keys: list[CellKey], labels: list[str], colors: list[str],
+          rollout: bool = False) -> None:
+    """One line per cell; with ``rollout`` each legend entry gets the cell's rollout statistics."""
     for key, label, color in zip(keys, labels, colors):
         c = curve(res, key)
         if c.empty:
             continue
         n = len(res.seeds_of(key))
+        text = f"{label} ({n} seed{'s' if n != 1 else ''})"
+        if rollout and res.rollout(key) is not None:
+            text += "\nlen {}, trunc {}, expl {}".format(*rollout_texts(res.rollout(key)))
         ax.plot(c["step"], c["mean"], color=color, lw=1.6, marker="o" if len(c) < 15 else None, ms=3,
-                label=f"{label} ({n} seed{'s' if n != 1 else ''})")
+                label=text)
         band = c.dropna(subset=["std"])
         if not band.empty:
             ax.fill_between(band["step"], band["mean"] - band["std"], band["mean"] + band["std"], color=color,
@@ -132,17 +137,21 @@ def figure3(res: SuiteResults) -> Plot | None:
         return None
     fig = Figure(figsize=(5.2 * min(2, len(panels)), 3.9 * (-(-len(panels) // 2))), layout="constrained")
     cols = min(2, len(panels))
-    used = []
+    used, stats = [], {}
     for i, (letter, task, title, have) in enumerate(panels):
         ax = fig.add_subplot(-(-len(panels) // cols), cols, i + 1)
         keys = [k for k, _ in have]
         used += keys
-        _draw(ax, res, keys, [lab for _, lab in have], _colors(keys))
+        _draw(ax, res, keys, [lab for _, lab in have], _colors(keys), rollout=True)
         ax.set_title(f"({letter}) {title}\n{task}", fontsize=9)
+        for k, lab in have:
+            stats.setdefault(lab if letter in "ab" else f"RAMBO+OCEAN {lab}", []).append(res.rollout(k))
     off = sorted({t for _, t, _, _ in panels if t != ABLATION_TASK})
     where = (f" Panels on {', '.join(off)}, not the paper's {ABLATION_TASK}." if off else "")
+    roll = (f" Legend: each line's rollout statistics; {rollout_caption(stats)}"
+            if any(r is not None for v in stats.values() for r in v) else "")
     caption = (f"Panels {', '.join(p[0] for p in panels)}: ablations, normalized score vs gradient steps; {BAND}."
-               f" Paper: MOPO 2M steps, RAMBO 1M, 8 seeds.{where} {describe(res, used)}")
+               f" Paper: MOPO 2M steps, RAMBO 1M, 8 seeds.{where}{roll} {describe(res, used)}")
     return Plot("figure3", "Figure 3: ablations", fig, caption)
 
 

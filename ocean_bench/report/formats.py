@@ -11,7 +11,7 @@ import html
 from dataclasses import dataclass, field
 
 from ocean_bench.report.paper import PaperScore
-from ocean_bench.report.tables import Cell, Table
+from ocean_bench.report.tables import ROLLOUT_HEADERS, Cell, Table, rollout_texts
 
 MISSING = "—"
 
@@ -35,6 +35,7 @@ class Grid:
     caption: str
     rules: set[int] = field(default_factory=set)
     groups: set[int] = field(default_factory=set)  # column indices that start a method's group
+    notes: list[str] = field(default_factory=list)  # printed under the table, after the caption
 
 
 def ours_text(c: Cell) -> str:
@@ -72,31 +73,40 @@ def diff_text(c: Cell) -> str:
 
 
 def to_grid(t: Table) -> Grid:
-    """Per ours column: the column, then "paper" and "Δ" (if ``t.paper`` and the paper has a number in
-    that column); quoted columns: the paper's numbers."""
+    """Per ours column: the column, then "paper" (if ``t.paper`` and the paper has a number in that
+    column), "Δ" (also unless every cell of the column with runs is on other data than D4RL's), and
+    with ``t.rollout`` its rollout statistics (where any cell has them); quoted columns: the paper's numbers."""
     header, groups = [t.row_header], set()
     first = t.rows[0].cells if t.rows else []
-    with_paper = [t.paper and c.ours and any(r.cells[j].paper is not None for r in t.rows)
-                  for j, c in enumerate(first)]
-    for label, show in zip(t.columns, with_paper):
+    column = [[r.cells[j] for r in t.rows] for j in range(len(first))]
+    with_paper = [t.paper and c.ours and any(x.paper is not None for x in column[j]) for j, c in enumerate(first)]
+    with_diff = [show and (not any(x.sources for x in column[j]) or any(x.comparable for x in column[j]))
+                 for j, show in enumerate(with_paper)]
+    with_rollout = [t.rollout and c.ours and any(x.rollout is not None for x in column[j])
+                    for j, c in enumerate(first)]
+    for j, label in enumerate(t.columns):
         groups.add(len(header))
-        header += [label] + (["paper", "Δ"] if show else [])
+        header += ([label] + (["paper"] if with_paper[j] else []) + (["Δ"] if with_diff[j] else [])
+                   + (list(ROLLOUT_HEADERS) if with_rollout[j] else []))
     rows, rules = [], set()
     for i, row in enumerate(t.rows):
         if row.average:
             rules.add(i)
         entries = [Entry(row.label)]
-        for c, show in zip(row.cells, with_paper):
+        for j, c in enumerate(row.cells):
             if c.ours:
                 entries.append(Entry(ours_text(c), bold=c.bold, missing=c.mean is None))
-                if show:
-                    entries += [Entry(paper_text(c.paper), bold=c.paper_bold, missing=c.paper is None),
-                                Entry(diff_text(c), missing=c.diff is None)]
+                if with_paper[j]:
+                    entries.append(Entry(paper_text(c.paper), bold=c.paper_bold, missing=c.paper is None))
+                if with_diff[j]:
+                    entries.append(Entry(diff_text(c), missing=c.diff is None))
+                if with_rollout[j]:
+                    entries += [Entry(x, missing=c.rollout is None) for x in rollout_texts(c.rollout)]
             else:
                 entries.append(Entry(paper_text(c.paper), bold=c.paper_bold, missing=c.paper is None))
         rows.append(entries)
     return Grid(name=t.name, title=t.title, header=header, rows=rows, caption=t.caption, rules=rules,
-                groups=groups if any(with_paper) else set())
+                groups=groups if any(with_paper) or any(with_rollout) else set(), notes=list(t.notes))
 
 
 def markdown(g: Grid) -> str:
@@ -107,7 +117,7 @@ def markdown(g: Grid) -> str:
     lines = [f"### {g.title}", "", "| " + " | ".join(g.header) + " |",
              "|" + "|".join([":---"] + ["---:"] * (len(g.header) - 1)) + "|"]
     lines += ["| " + " | ".join(cell(e) for e in row) + " |" for row in g.rows]
-    return "\n".join(lines + ["", f"*{g.title}.* {g.caption}", ""])
+    return "\n".join(lines + ["", f"*{g.title}.* {g.caption}", ""] + [f"*Paper note.* {n}\n" for n in g.notes])
 
 
 _TEX = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{",
@@ -132,8 +142,9 @@ def latex(g: Grid, label: str) -> str:
         if i in g.rules:
             lines.append(r"\midrule")
         lines.append(" & ".join(cell(e) for e in row) + r" \\")
+    notes = "".join(rf" \textit{{Paper note.}} {tex_escape(n)}" for n in g.notes)
     lines += [r"\bottomrule", r"\end{tabular}}", rf"\caption{{\textbf{{{tex_escape(g.title)}.}} "
-              rf"{tex_escape(g.caption)}}}", rf"\label{{{label}}}", r"\end{table}", ""]
+              rf"{tex_escape(g.caption)}{notes}}}", rf"\label{{{label}}}", r"\end{table}", ""]
     return "\n".join(lines)
 
 
@@ -152,4 +163,5 @@ def html_table(g: Grid) -> str:
                    + "</tr>")
     out += ["</tbody>", "</table>",
             f'<p class="caption"><b>{html.escape(g.title)}.</b> {html.escape(g.caption)}</p>']
+    out += [f'<p class="caption"><i>Paper note.</i> {html.escape(n)}</p>' for n in g.notes]
     return "\n".join(out)

@@ -27,12 +27,14 @@ _KIND_SHORT = {"random": "r", "medium": "m", "medium-replay": "m-r", "medium-exp
 @dataclass(frozen=True)
 class PaperScore:
     """One published cell: normalized score mean and std over ``seeds`` seeds (std, steps and
-    seeds are None for the quoted model-free baselines)."""
+    seeds are None for the quoted model-free baselines); ``where``: its CSV key (table, algo,
+    ocean, task, param, value)."""
 
     mean: float
     std: float | None
     steps: int | None
     seeds: int | None
+    where: tuple[str, str, bool, str, str, str] = ("", "", False, "", "", "")
 
 
 def norm_value(value) -> str:
@@ -75,7 +77,7 @@ def _index() -> dict[tuple[str, str, bool, str, str, str], PaperScore]:
         std = _num(r["score_std"])
         key = (r["table"], r["algo"], r["ocean"] == "1", r["task"], r["param"], norm_value(r["value"]))
         out[key] = PaperScore(mean=float(r["score_mean"]), std=std, steps=None if steps is None else int(steps),
-                              seeds=None if seeds is None else int(seeds))
+                              seeds=None if seeds is None else int(seeds), where=key)
     return out
 
 
@@ -94,3 +96,90 @@ def paper_grid_values(table: str, param: str) -> list[str]:
             seen.append(v)
     return seen
 
+
+
+#: the paper's defaults of the two grid parameters (Tables 1-2 and the other grid's cells use them)
+GRID_DEFAULTS = {"u_T": "mean", "delta": "0.5"}
+_SYMBOL = {"u_T": "u_T", "delta": "δ"}
+
+
+def published_cells() -> list[PaperScore]:
+    """Every cell of the paper's own runs (those with a std; not the quoted baselines), CSV order."""
+    return [p for p in _index().values() if p.std is not None]
+
+
+def _setting(p: PaperScore) -> dict[str, str]:
+    """What a published cell ran: method, task, OCEAN's u_T and delta (OCEAN cells only), steps, statistic."""
+    table, algo, ocean, task, param, value = p.where
+    out = {"method": ALGO_LABELS.get(algo, algo) + ("+OCEAN" if ocean else ""), "task": short_task(task)}
+    if ocean:
+        out |= {k: (value if param == k else v) for k, v in GRID_DEFAULTS.items()}
+    out["gradient steps"] = f"{(p.steps or 0) / 1e6:g}M"
+    out["statistic"] = "final" if table in ("table1", "table2") else "last-10 mean"
+    return out
+
+
+def _label(p: PaperScore, shared: set[str]) -> str:
+    """``Table 4 (δ=1, 3M)``: the table, then what is not shared by the whole group."""
+    table, _, _, _, param, value = p.where
+    s = _setting(p)
+    parts = [s[k] for k in ("method", "task") if k not in shared]
+    if param:
+        parts.append(f"{_SYMBOL[param]}={value}")
+    parts += [f"{s[k]} steps" if k == "gradient steps" else s[k] for k in ("gradient steps", "statistic")
+              if k not in shared]
+    return f"Table {table[-1]}" + (f" ({', '.join(parts)})" if parts else "")
+
+
+@dataclass(frozen=True)
+class Duplicate:
+    """Published cells with the same mean and std: ``cells`` (CSV order) and ``text``, one sentence."""
+
+    mean: float
+    std: float
+    cells: tuple[PaperScore, ...]
+    text: str
+
+
+@cache
+def duplicated_cells() -> tuple[Duplicate, ...]:
+    """Groups of >= 2 published cells that print the same mean (std), found in the reference CSV.
+    The sentence names the cells and whether they are one setting (u_T, delta, steps, method, task)
+    printed twice, or different settings that cannot all have given these numbers."""
+    groups: dict[tuple[float, float], list[PaperScore]] = {}
+    for p in published_cells():
+        if p.where[3] != "average":
+            groups.setdefault((p.mean, p.std), []).append(p)
+    out = []
+    for (mean, std), cells in groups.items():
+        if len(cells) < 2:
+            continue
+        settings = [_setting(p) for p in cells]
+        shared = {k for k in settings[0] if all(s[k] == settings[0][k] for s in settings)}
+        differ = [k for k in ("method", "task", "u_T", "delta", "gradient steps") if k not in shared
+                  and any(k in s for s in settings)]
+        head = " ".join(settings[0][k] for k in ("method", "task") if k in shared)
+        where = ", ".join(_label(p, shared) for p in cells)
+        if differ:
+            names = [_SYMBOL.get(k, k) for k in differ]
+            verdict = (f"these cells differ in {', '.join(names[:-1]) + ' and ' if len(names) > 1 else ''}{names[-1]}"
+                       f" yet print the same numbers, so (barring a coincidence to the printed digit) not all of "
+                       f"them are their own setting's result")
+        elif "statistic" not in shared:
+            by = {st: [f"{p.where[0][-1]}" for p, s in zip(cells, settings) if s["statistic"] == st]
+                  for st in ("final", "last-10 mean")}
+            verdict = (f"one setting, but Table{'s' * (len(by['final']) > 1)} {', '.join(by['final'])} print"
+                       f"{'s' * (len(by['final']) == 1)} its final evaluation and Table"
+                       f"{'s' * (len(by['last-10 mean']) > 1)} {', '.join(by['last-10 mean'])} the mean of its "
+                       f"last 10 evaluations, which are rarely equal")
+        else:
+            verdict = "one setting printed twice (consistent)"
+        out.append(Duplicate(mean, std, tuple(cells),
+                             f"The paper prints {mean:.1f} ({std:.1f}) for {head + ' in ' if head else ''}{where}: "
+                             f"{verdict}."))
+    return tuple(out)
+
+
+def duplicate_notes(shown: set[tuple]) -> list[str]:
+    """The duplicate sentences that concern a table showing the published cells ``shown`` (their ``where``)."""
+    return [d.text for d in duplicated_cells() if any(p.where in shown for p in d.cells)]

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+import numpy as np
 import pandas as pd
 
 from ocean_bench import OceanBenchError
@@ -18,6 +19,8 @@ from ocean_bench.config import RolloutConfig
 from ocean_bench.report.paper import ALGO_LABELS, norm_value
 from ocean_bench.store import read_suite, samples_path
 
+#: per-run rollout statistics of the store (see ``rollout.base``), shown beside Tables 3-4 and Figure 3
+ROLLOUT_STATS = ("rollout_mean_length", "rollout_frac_truncated", "rollout_frac_explored")
 LAST_N = 10  # Tables 3-4: "averaged over the final 10 evaluations"
 PARAMS = ("n", "delta", "u_T", "selection", "estimator", "lam")
 ROLLOUT_LABELS = {"mbpo": "", "ocean": "+OCEAN", "noise": "+noise", "truncation": "+truncation"}
@@ -58,6 +61,19 @@ class CellKey(NamedTuple):
         return tuple(self)[1:]
 
 
+@dataclass(frozen=True)
+class RolloutStats:
+    """How a cell's model rollouts went, mean over its seeds of each run's mean over the run:
+    ``h`` the rollout length (None when seeds differ), ``mean_length`` stored steps per trajectory,
+    ``frac_truncated`` of trajectories stopped by OCEAN's lambda * u_max rule, ``frac_explored`` of
+    stored transitions that are exploration actions."""
+
+    h: int | None
+    mean_length: float
+    frac_truncated: float
+    frac_explored: float
+
+
 DEFAULTS = {p: norm_value(getattr(RolloutConfig(), p)) for p in PARAMS}
 
 
@@ -74,8 +90,10 @@ def key_of_spec(spec) -> CellKey:
 @dataclass
 class SuiteResults:
     """``runs``: one row per finished run (columns run_id, seed, key (CellKey), profile, data_source,
-    data_fingerprint, steps, final_episodes, final_score, last_score, last_n); ``curves``: one row per
-    evaluation (run_id, key, seed, step, score); ``expected``: seeds the suite file asks for per cell."""
+    data_fingerprint, steps, final_episodes, final_score, last_score, last_n, rollout_length and
+    ROLLOUT_STATS: step-weighted means over the run's rows, NaN where the store has none); ``curves``:
+    one row per evaluation (run_id, key, seed, step, score); ``expected``: seeds the suite file asks for
+    per cell."""
 
     suite: str
     root: Path
@@ -103,6 +121,19 @@ class SuiteResults:
         """Per-seed scores of a cell, seed order; rule "final" (the final row) or "last" (last-10 mean)."""
         return self.cell(key)["final_score" if rule == "final" else "last_score"].tolist()
 
+    def sources(self, key: CellKey) -> tuple[str, ...]:
+        """The data sources of a cell's runs, sorted ("d4rl", "builtin", ...); () when none is in."""
+        return tuple(sorted(set(self.cell(key)["data_source"])))
+
+    def rollout(self, key: CellKey) -> RolloutStats | None:
+        """Rollout statistics of a cell, or None when none of its runs recorded them."""
+        c = self.cell(key)
+        if c.empty or c["rollout_mean_length"].isna().all():
+            return None
+        hs = set(c["rollout_length"].dropna().astype(int))
+        return RolloutStats(h=hs.pop() if len(hs) == 1 else None,
+                            **{col.removeprefix("rollout_"): float(c[col].mean()) for col in ROLLOUT_STATS})
+
     def n_expected(self, key: CellKey) -> int:
         return max(self.expected.get(key, 0), len(self.seeds_of(key)))
 
@@ -127,6 +158,16 @@ def _expected(suite: str, profile: str, notes: list[str]) -> tuple[dict[CellKey,
         k = key_of_spec(spec)
         out[k] = out.get(k, 0) + 1
     return out, s.description
+
+
+def _weighted(values: pd.Series, weights) -> float:
+    """Mean of the finite values weighted by ``weights`` (same length); NaN when none is finite."""
+    v = values.astype(float).to_numpy()
+    ok = np.isfinite(v)
+    if not ok.any():
+        return float("nan")
+    w = np.asarray(weights, dtype=float)[ok]
+    return float(np.average(v[ok], weights=w if w.sum() > 0 else None))
 
 
 def load_results(root: Path, suite: str, profile: str | None = None) -> SuiteResults:
@@ -164,11 +205,14 @@ def load_results(root: Path, suite: str, profile: str | None = None) -> SuiteRes
             continue
         f = fin.iloc[-1]
         last = g.tail(LAST_N)
+        # each row holds the mean over the refills since the previous row: weight rows by their steps
+        gap = g["step"].astype(float).diff().fillna(g["step"].iloc[0]).to_numpy()
+        roll = {c: _weighted(g[c], gap) if c in g else float("nan") for c in ("rollout_length", *ROLLOUT_STATS)}
         runs.append({"run_id": run_id, "seed": int(f["seed"]), "key": f["key"], "profile": f["profile"],
                      "data_source": f["data_source"], "data_fingerprint": f["data_fingerprint"],
                      "steps": int(f["step"]), "final_episodes": int(f["eval_episodes"]),
                      "final_score": float(f["normalized_score_mean"]),
-                     "last_score": float(last["normalized_score_mean"].mean()), "last_n": len(last)})
+                     "last_score": float(last["normalized_score_mean"].mean()), "last_n": len(last), **roll})
         curves.append(pd.DataFrame({"run_id": run_id, "key": [f["key"]] * len(g), "seed": int(f["seed"]),
                                     "step": g["step"].astype(int).to_numpy(),
                                     "score": g["normalized_score_mean"].astype(float).to_numpy()}))

@@ -36,6 +36,14 @@ def mean_std(values: Sequence[float]) -> tuple[float | None, float | None]:
     return float(x.mean()), (float(x.std()) if x.size > 1 else None)
 
 
+def average_std(task_stds: Sequence[float]) -> float:
+    """The paper's std of an Average row: sqrt(sum_t sigma_t^2) / T over the T tasks' stds over seeds,
+    i.e. the std of the task average if the tasks' scores were independent. (T,) -> float. The
+    paper's six published Average stds (Tables 1-2) all follow from their rows by this formula."""
+    x = np.asarray(task_stds, dtype=float)
+    return float(np.sqrt(np.sum(x**2)) / x.size)
+
+
 def iqm(scores: np.ndarray) -> np.ndarray:
     """Interquartile mean along the last axis: the mean of the middle 50% (25% cut from each end,
     ``scipy.stats.trim_mean(x, 0.25)``). (..., N) -> (...)."""

@@ -9,7 +9,9 @@ Which tables follow from the suite's cells (expected by its suite file or presen
 - "Other cells": every cell no table above shows, as task x method. Score: final row.
 
 Each of our cells is mean (std) over seeds, with the paper's number and the difference where the
-paper has that cell. A missing cell shows how many seeds are in, never a number.
+paper has that cell and our data are D4RL's (the paper's). A missing cell shows how many seeds are
+in, never a number. Tables 3-4 show each cell's rollout statistics beside it (``RolloutStats``).
+Under a table: the paper's duplicated cells among those it shows (``paper.duplicated_cells``).
 """
 
 from __future__ import annotations
@@ -24,14 +26,15 @@ from ocean_bench.report.paper import (
     PAPER_TASKS,
     QUOTED,
     PaperScore,
+    duplicate_notes,
     paper_grid_values,
     paper_score,
     short_task,
     task_order,
 )
 from ocean_bench.report.provenance import describe
-from ocean_bench.report.results import DEFAULTS, LAST_N, CellKey, SuiteResults
-from ocean_bench.report.stats import mean_std
+from ocean_bench.report.results import DEFAULTS, LAST_N, CellKey, RolloutStats, SuiteResults
+from ocean_bench.report.stats import average_std, mean_std
 
 ROLLOUT_ORDER = ("mbpo", "ocean", "noise", "truncation")
 ALGO_ORDER = ("mopo", "combo", "rambo")
@@ -42,7 +45,8 @@ RULES = {"final": "final score = the final evaluation row of each run",
 @dataclass
 class Cell:
     """One table cell. Ours: ``mean``/``std`` over ``n`` of ``expected`` seeds (mean None: missing);
-    ``tasks``/``tasks_total`` only on Average rows. Quoted columns have only ``paper``."""
+    ``tasks``/``tasks_total`` only on Average rows; ``sources``: data sources of its runs;
+    ``rollout``: its rollout statistics. Quoted columns have only ``paper``."""
 
     mean: float | None = None
     std: float | None = None
@@ -55,11 +59,20 @@ class Cell:
     tasks: int | None = None
     tasks_total: int | None = None
     in_suite: bool = True
+    sources: tuple[str, ...] = ()
+    rollout: RolloutStats | None = None
+
+    @property
+    def comparable(self) -> bool:
+        """Our runs are on D4RL's data, the paper's: only then is a difference from the paper meaningful."""
+        return self.sources == ("d4rl",)
 
     @property
     def diff(self) -> float | None:
         if self.mean is None or self.paper is None or (self.tasks is not None and self.tasks < self.tasks_total):
             return None  # a partial Average is not comparable to the paper's
+        if not self.comparable:
+            return None  # other data than the paper's: the difference would compare different datasets
         return self.mean - self.paper.mean
 
 
@@ -72,7 +85,8 @@ class Row:
 
 @dataclass
 class Table:
-    """``columns``: one label per cell of each row; ``paper``: whether to print paper/diff columns."""
+    """``columns``: one label per cell of each row; ``paper``: whether to print paper/diff columns;
+    ``rollout``: whether to print each column's rollout statistics; ``notes``: printed under it."""
 
     name: str
     title: str
@@ -82,6 +96,8 @@ class Table:
     caption: str
     paper: bool = True
     keys: list[CellKey] = field(default_factory=list)
+    rollout: bool = False
+    notes: list[str] = field(default_factory=list)
 
 
 def _key(task: str, algo: str, rollout: str, **params: str) -> CellKey:
@@ -91,26 +107,25 @@ def _key(task: str, algo: str, rollout: str, **params: str) -> CellKey:
 def _cell(res: SuiteResults, key: CellKey, rule: str, paper: PaperScore | None) -> Cell:
     scores = res.scores(key, rule)
     m, s = mean_std(scores)
-    return Cell(mean=m, std=s, n=len(scores), expected=res.n_expected(key), paper=paper)
+    return Cell(mean=m, std=s, n=len(scores), expected=res.n_expected(key), paper=paper, sources=res.sources(key),
+                rollout=res.rollout(key))
 
 
 def _average(res: SuiteResults, keys: list[CellKey], rule: str, paper: PaperScore | None) -> Cell:
-    """Mean over tasks of the per-task means; std over seeds of each seed's task average, on the
-    seeds every task has (the paper's Average: e.g. MOPO 77.4(5.9), and 5.9 = sqrt(sum sigma^2) / 9)."""
+    """The Average row as the paper computes it: mean over the T tasks of the per-task means, and
+    std = sqrt(sum_t sigma_t^2) / T (``stats.average_std``) of the per-task stds over seeds (ddof 0),
+    not the std of per-seed task averages. The std is printed only when every task has >= 2 seeds;
+    ``n`` is the fewest seeds of a task."""
     present = [k for k in keys if res.seeds_of(k)]
     if not present:
         return Cell(n=0, expected=max(res.n_expected(k) for k in keys), paper=paper, tasks=0, tasks_total=len(keys))
-    means = [np.mean(res.scores(k, rule)) for k in present]
-    common = sorted(set.intersection(*(set(res.seeds_of(k)) for k in present)))
+    per_task = [mean_std(res.scores(k, rule)) for k in present]
     std = None
-    if len(present) == len(keys) and len(common) > 1:
-        per_seed = []
-        for seed in common:
-            per_seed.append(np.mean([np.mean([sc for sd, sc in zip(res.seeds_of(k), res.scores(k, rule))
-                                               if sd == seed]) for k in keys]))
-        std = float(np.std(per_seed))
-    return Cell(mean=float(np.mean(means)), std=std, n=len(common), expected=max(res.n_expected(k) for k in keys),
-                paper=paper, tasks=len(present), tasks_total=len(keys))
+    if len(present) == len(keys) and all(s is not None for _, s in per_task):
+        std = average_std([s for _, s in per_task])
+    return Cell(mean=float(np.mean([m for m, _ in per_task])), std=std, n=min(len(res.seeds_of(k)) for k in present),
+                expected=max(res.n_expected(k) for k in keys), paper=paper, tasks=len(present),
+                tasks_total=len(keys), sources=tuple(sorted(set().union(*(res.sources(k) for k in present)))))
 
 
 def _bold(values: list[tuple[Cell, float | None]], attr: str) -> None:
@@ -223,14 +238,42 @@ def _grid_tables(res: SuiteResults, keys: set[CellKey], table: str, param: str) 
                       f"The paper ran this grid on {ABLATION_TASK} only, so there is no paper column to compare.")
         special = {"u_T": "'mean' = the batch mean of the state statistic",
                    "delta": "'random' = uniform actions in [-1, 1]"}[param]
+        columns = [f"{ALGO_LABELS.get(a, a.upper())}+OCEAN" for a in algos]
         caption = (f"+OCEAN with different {symbol} (other OCEAN parameters at the paper's defaults; "
                    f"{special}); {RULES['last']}; (·) = std over seeds (ddof 0). Bold: the best {symbol} per "
-                   f"algorithm (column), ours and the paper's. {paper_note} {_few_evals(res, used)}"
-                   f"Ours: {describe(res, used)}")
-        out.append(Table(name=name, title=title, row_header=symbol,
-                         columns=[f"{ALGO_LABELS.get(a, a.upper())}+OCEAN" for a in algos], rows=rows,
-                         caption=caption, keys=used))
+                   f"algorithm (column), ours and the paper's. "
+                   f"{rollout_caption({col: [r.cells[j].rollout for r in rows] for j, col in enumerate(columns)})} "
+                   f"{paper_note} {_few_evals(res, used)}Ours: {describe(res, used)}")
+        out.append(Table(name=name, title=title, row_header=symbol, columns=columns, rows=rows,
+                         caption=caption, keys=used, rollout=True))
     return out
+
+
+ROLLOUT_HEADERS = ("len (h)", "trunc", "expl")
+
+
+def rollout_texts(r: RolloutStats | None) -> tuple[str, str, str]:
+    """``("1.00 (1)", "0.0%", "34.5%")``: mean stored steps per trajectory (rollout length h),
+    % of trajectories truncated, % of stored transitions explored; dashes without statistics."""
+    if r is None:
+        return ("—",) * 3
+    h = "?" if r.h is None else str(r.h)
+    return f"{r.mean_length:.2f} ({h})", f"{100 * r.frac_truncated:.1f}%", f"{100 * r.frac_explored:.1f}%"
+
+
+def rollout_caption(by_method: dict[str, list[RolloutStats | None]]) -> str:
+    """What the rollout statistics are, and which methods roll out one step (h = 1), where OCEAN's
+    truncation and continuation cannot act. ``by_method``: a label -> the statistics of its cells."""
+    text = ("len (h): model-rollout steps stored per trajectory, and the rollout length h; trunc: % of "
+            "trajectories stopped by the truncation rule (the policy action's u > lambda * u_max; OCEAN and "
+            "+truncation only); expl: % of stored transitions that are exploration actions; each the mean over "
+            "a run (its rows weighted by their steps), then over seeds.")
+    one = [m for m, stats in by_method.items() if any(r is not None and r.h == 1 for r in stats)]
+    if one:
+        text += (f" With h = 1 ({', '.join(one)}) a model trajectory is one step: truncation can only drop that "
+                 f"step and OCEAN never continues from an explored state, so OCEAN acts only through the action "
+                 f"of that one step.")
+    return text
 
 
 def _few_evals(res: SuiteResults, keys: list[CellKey]) -> str:
@@ -304,4 +347,19 @@ def build_tables(res: SuiteResults) -> list[Table]:
     rest = sorted(keys - shown)
     if rest:
         tables.append(_other_table(res, rest, alone=not tables))
+    for t in tables:
+        t.caption += _delta_note(t)
+        if t.paper:
+            t.notes = duplicate_notes({c.paper.where for r in t.rows for c in r.cells if c.paper is not None})
     return tables
+
+
+def _delta_note(t: Table) -> str:
+    """Why Δ is blank (or its column left out) where our runs are not on D4RL's data; "" when all are."""
+    other = sorted({s for r in t.rows for c in r.cells if c.ours and c.paper is not None for s in c.sources}
+                   - {"d4rl"})
+    if not t.paper or not other:
+        return ""
+    return (f" Δ only where our data are D4RL's: the paper's numbers are on D4RL's datasets, so on "
+            f"{', '.join(other)} data a difference would compare different datasets; it is blank there (its "
+            f"column left out where no cell is on D4RL data).")

@@ -439,3 +439,43 @@ def test_duplicate_notes_under_the_tables_that_show_them(table1, grid_store, tmp
     # a table without paper cells has no note
     assert _grid(load_results(grid_store, "grid3"), "table3").notes and not [
         t for t in build_tables(load_results(grid_store, "grid3")) if t.notes and not t.paper]
+
+
+def _roll(h, length, trunc, expl) -> dict:
+    return {"rollout_length": h, "rollout_mean_length": length, "rollout_frac_truncated": trunc,
+            "rollout_frac_explored": expl}
+
+
+def test_rollout_statistics_beside_table3_cells(grid_store):
+    # u_T = 1: h = 1 (as OfflineRL-Kit's MOPO on walker2d-m-r); rows at steps 1k and 4k, so the run's mean
+    # weights the second row 3:1 -> length 1, truncated (0.2 + 3 * 0.0) / 4 = 5%, explored (0.4 + 3 * 0.8) / 4
+    for seed in (0, 1):
+        write_synthetic_run(grid_store, "grid3", "walker2d-medium-replay-v2", "mopo", "ocean", seed, [80.0, 90.0],
+                            steps=[1000, 4000], rollout_stats=_roll(1, 1.0, [0.2, 0.0], [0.4, 0.8]), u_T="1.0")
+    write_synthetic_run(grid_store, "grid3", "walker2d-medium-replay-v2", "mopo", "ocean", 0, [70.0],
+                        rollout_stats=_roll(5, 3.5, 0.25, 0.5), u_T="2.0")  # seed 1 of u_T = 2 has no statistics
+    g = _grid(load_results(grid_store, "grid3"), "table3")
+    assert g.header == ["u_T", "MOPO+OCEAN", "paper", "Δ", "len (h)", "trunc", "expl"]
+    rows = {r[0].text: [e.text for e in r[4:]] for r in g.rows}
+    assert rows == {"1": ["1.00 (1)", "5.0%", "70.0%"], "2": ["3.50 (5)", "25.0%", "50.0%"],
+                    "mean": ["—", "—", "—"]}
+    assert "len (h): model-rollout steps stored per trajectory" in g.caption
+    assert "With h = 1 (MOPO+OCEAN) a model trajectory is one step" in g.caption
+
+
+def test_no_rollout_statistics_no_columns(grid_store):
+    g = _grid(load_results(grid_store, "grid3"), "table3")
+    assert "len (h)" not in g.header and "With h = 1" not in g.caption
+
+
+def test_figure3_legends_show_rollout_statistics(smoke_store):
+    write_synthetic_run(smoke_store, "mini4", "hopper-random-v2", "mopo", "ocean", 0, [8.0, 9.0], profile="smoke",
+                        source="builtin", rollout_stats=_roll(1, 1.0, 0.1, 0.3))
+    write_synthetic_run(smoke_store, "mini4", "hopper-random-v2", "mopo", "truncation", 0, [2.0, 3.0],
+                        profile="smoke", source="builtin", rollout_stats=_roll(1, 0.9, 0.1, 0.0))
+    f3 = figure3(load_results(smoke_store, "mini4"))
+    legend = [t.get_text() for t in f3.figure.axes[0].get_legend().get_texts()]
+    assert legend == ["MOPO+OCEAN (1 seed)\nlen 1.00 (1), trunc 10.0%, expl 30.0%",
+                      "MOPO+truncation (2 seeds)\nlen 0.90 (1), trunc 10.0%, expl 0.0%"]
+    assert "Legend: each line's rollout statistics" in f3.caption
+    assert "With h = 1 (MOPO+OCEAN, MOPO+truncation)" in f3.caption

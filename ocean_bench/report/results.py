@@ -63,7 +63,7 @@ class CellKey(NamedTuple):
 
 @dataclass(frozen=True)
 class RolloutStats:
-    """How a cell's model rollouts went, mean over its seeds of each run's mean over the run:
+    """How a cell's model rollouts went, mean over its seeds (those that recorded them) of each run's mean:
     ``h`` the rollout length (None when seeds differ), ``mean_length`` stored steps per trajectory,
     ``frac_truncated`` of trajectories stopped by OCEAN's lambda * u_max rule, ``frac_explored`` of
     stored transitions that are exploration actions."""

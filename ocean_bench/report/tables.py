@@ -271,8 +271,8 @@ def rollout_caption(by_method: dict[str, list[RolloutStats | None]]) -> str:
     one = [m for m, stats in by_method.items() if any(r is not None and r.h == 1 for r in stats)]
     if one:
         text += (f" With h = 1 ({', '.join(one)}) a model trajectory is one step: truncation can only drop that "
-                 f"step and OCEAN never continues from an explored state, so OCEAN acts only through the action "
-                 f"of that one step.")
+                 f"step and OCEAN never continues from an explored state, so OCEAN acts only through that one "
+                 f"step's action and whether it is kept.")
     return text
 
 

@@ -447,6 +447,8 @@ def _roll(h, length, trunc, expl) -> dict:
 
 
 def test_rollout_statistics_beside_table3_cells(grid_store):
+    g = _grid(load_results(grid_store, "grid3"), "table3")  # a store without rollout columns: none shown
+    assert "len (h)" not in g.header and "With h = 1" not in g.caption
     # u_T = 1: h = 1 (as OfflineRL-Kit's MOPO on walker2d-m-r); rows at steps 1k and 4k, so the run's mean
     # weights the second row 3:1 -> length 1, truncated (0.2 + 3 * 0.0) / 4 = 5%, explored (0.4 + 3 * 0.8) / 4
     for seed in (0, 1):
@@ -461,11 +463,6 @@ def test_rollout_statistics_beside_table3_cells(grid_store):
                     "mean": ["—", "—", "—"]}
     assert "len (h): model-rollout steps stored per trajectory" in g.caption
     assert "With h = 1 (MOPO+OCEAN) a model trajectory is one step" in g.caption
-
-
-def test_no_rollout_statistics_no_columns(grid_store):
-    g = _grid(load_results(grid_store, "grid3"), "table3")
-    assert "len (h)" not in g.header and "With h = 1" not in g.caption
 
 
 def test_figure3_legends_show_rollout_statistics(smoke_store):

@@ -183,3 +183,102 @@ def test_rate_is_the_median_of_its_windows(monkeypatch):
 
     monkeypatch.setattr(estimate, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
     assert estimate._rate(fn, 1.0, "cpu", windows=5) == pytest.approx(1000.0, rel=0.01)
+
+
+# --- the paper suites against the published protocol (the reference CSV and the paper's text) -------
+
+
+def _paper_rows(table: str) -> list[dict]:
+    import csv
+    from importlib import resources
+
+    text = resources.files("ocean_bench.reference").joinpath("ocean_paper_results.csv").read_text()
+    return [r for r in csv.DictReader(text.splitlines()) if r["table"] == table and r["score_std"]
+            and r["task"] != "average"]
+
+
+def _expand(name: str, tmp_path, monkeypatch) -> list:
+    """The suite's runs with every task's D4RL file present, so that source "auto" picks D4RL's data."""
+    from ocean_bench.data.d4rl import d4rl_filename
+    from ocean_bench.report.paper import PAPER_TASKS
+
+    monkeypatch.setenv("D4RL_DATASET_DIR", str(tmp_path / "d4rl"))
+    (tmp_path / "d4rl").mkdir(exist_ok=True)
+    for task in PAPER_TASKS:
+        (tmp_path / "d4rl" / d4rl_filename(task)).write_bytes(b"")
+    specs = load_suite(name).specs
+    assert {sp.data.source for sp in specs} == {"d4rl"} and {sp.profile for sp in specs} == {"paper"}
+    assert all(sp.final_eval_episodes == 100 for sp in specs)
+    return list(specs)
+
+
+def _cells(specs) -> dict[tuple, tuple[list[int], set[int]]]:
+    """(task, algo, strategy, u_T, delta, estimator, selection) -> (sorted seeds, total steps)."""
+    from ocean_bench.report.paper import norm_value
+
+    out: dict[tuple, tuple[list[int], set[int]]] = {}
+    for sp in specs:
+        r = sp.rollout
+        key = (sp.data.task, sp.agent.algo, r.strategy, norm_value(r.u_T), norm_value(r.delta), r.estimator,
+               r.selection)
+        seeds, steps = out.setdefault(key, ([], set()))
+        seeds.append(sp.seed)
+        steps.add(sp.total_steps)
+    return {k: (sorted(s), st) for k, (s, st) in out.items()}
+
+
+def _published(table: str) -> dict[tuple, set[int]]:
+    """The CSV's cells of ``table`` as suite cells (OCEAN at the paper's defaults except the grid's
+    parameter) -> {gradient steps}; every one of them says 8 seeds."""
+    out = {}
+    for r in _paper_rows(table):
+        assert r["seeds"] == "8"
+        u_T = r["value"] if r["param"] == "u_T" else "mean"
+        delta = r["value"] if r["param"] == "delta" else "0.5"
+        key = (r["task"], r["algo"], "ocean" if r["ocean"] == "1" else "mbpo", u_T, delta, "max_aleatoric", "min")
+        out[key] = {int(r["gradient_steps"])}
+    return out
+
+
+@pytest.mark.parametrize("table", ["table1", "table2", "table3", "table4"])
+def test_paper_table_suites_expand_to_the_published_cells(table, tmp_path, monkeypatch):
+    """Tables 1-4: exactly the CSV's cells (tasks, methods, grid values), 8 seeds (0-7) each, and the
+    CSV's gradient steps per cell. The paper's text: Table 1 MOPO 2M; Table 2 all 1M; Table 3 MOPO 2M,
+    others 1M; Table 4 MOPO 3M, others 1M; 8 seeds and 100 final episodes / last 10 evaluations."""
+    from ocean_bench.report.paper import norm_value
+
+    got = _cells(_expand(table, tmp_path, monkeypatch))
+    want = _published(table)
+    assert {k: st for k, (_, st) in got.items()} == want
+    assert all(seeds == list(range(8)) for seeds, _ in got.values())
+    steps = {(k[1], next(iter(s))) for k, s in want.items()}
+    assert steps == {"table1": {("mopo", 2_000_000)}, "table2": {("combo", 1_000_000), ("rambo", 1_000_000)},
+                     "table3": {("mopo", 2_000_000), ("combo", 1_000_000), ("rambo", 1_000_000)},
+                     "table4": {("mopo", 3_000_000), ("combo", 1_000_000), ("rambo", 1_000_000)}}[table]
+    grid = {"table3": (3, ["1", "2", "3", "mean"]), "table4": (4, ["0.1", "0.3", "0.5", "0.7", "1", "random"])}
+    if table in grid:
+        i, values = grid[table]
+        assert {k[0] for k in got} == {"walker2d-medium-replay-v2"}
+        assert sorted({k[i] for k in got}, key=values.index) == [norm_value(v) for v in values]
+
+
+def test_table2_covers_the_nine_tasks_of_table1(tmp_path, monkeypatch):
+    from ocean_bench.report.paper import PAPER_TASKS
+
+    for table in ("table1", "table2"):
+        assert {k[0] for k in _cells(_expand(table, tmp_path, monkeypatch))} == set(PAPER_TASKS)
+
+
+def test_figure3_suite_expands_to_the_four_panels(tmp_path, monkeypatch):
+    """Figure 3 on walker2d-medium-replay-v2, 8 seeds, MOPO 2M and RAMBO 1M steps: (a) MOPO, MOPO+noise,
+    MOPO+OCEAN, noise and OCEAN both with delta 0.5; (b) MOPO+OCEAN, MOPO+truncation; (c) RAMBO+OCEAN with
+    each estimator; (d) RAMBO+OCEAN with each selection (c and d share RAMBO+OCEAN at the defaults)."""
+    got = _cells(_expand("fig3", tmp_path, monkeypatch))
+    t = "walker2d-medium-replay-v2"
+    want = {(t, "mopo", s, "mean", "0.5", "max_aleatoric", "min"): {2_000_000}
+            for s in ("mbpo", "noise", "ocean", "truncation")}
+    want |= {(t, "rambo", "ocean", "mean", "0.5", e, "min"): {1_000_000}
+             for e in ("max_aleatoric", "max_pairwise_diff", "ensemble_std")}
+    want |= {(t, "rambo", "ocean", "mean", "0.5", "max_aleatoric", s): {1_000_000} for s in ("median", "random")}
+    assert {k: st for k, (_, st) in got.items()} == want
+    assert all(seeds == list(range(8)) for seeds, _ in got.values())

@@ -97,7 +97,6 @@ def paper_grid_values(table: str, param: str) -> list[str]:
     return seen
 
 
-
 #: the paper's defaults of the two grid parameters (Tables 1-2 and the other grid's cells use them)
 GRID_DEFAULTS = {"u_T": "mean", "delta": "0.5"}
 _SYMBOL = {"u_T": "u_T", "delta": "δ"}

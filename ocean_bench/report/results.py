@@ -65,8 +65,8 @@ class CellKey(NamedTuple):
 class RolloutStats:
     """How a cell's model rollouts went, mean over its seeds (those that recorded them) of each run's mean:
     ``h`` the rollout length (None when seeds differ), ``mean_length`` stored steps per trajectory,
-    ``frac_truncated`` of trajectories stopped by OCEAN's lambda * u_max rule, ``frac_explored`` of
-    stored transitions that are exploration actions."""
+    ``frac_truncated`` of trajectories stopped by the lambda * u_max rule (OCEAN, +truncation),
+    ``frac_explored`` of stored transitions that are exploration actions."""
 
     h: int | None
     mean_length: float

@@ -302,8 +302,9 @@ def test_tail_evaluations_of_the_paper_profile():
 
 
 def test_the_train_loop_flags_tail_rows(tmp_path):
-    from ocean_bench.train import run
     from test_end_to_end import tiny_spec
+
+    from ocean_bench.train import run
 
     spec = dataclasses.replace(tiny_spec("mbpo"), total_steps=300, eval_every=200, eval_episodes=2,
                                final_eval_episodes=4, tail_evals=2, tail_eval_every=50)

@@ -1,32 +1,130 @@
-"""Gymnasium MuJoCo environments and termination functions for model rollouts.
+"""Gymnasium MuJoCo environments: the env each data source is evaluated on, and termination
+functions for model rollouts.
 
-The termination functions reproduce the ``terminated`` flag of Gymnasium's v5 envs from the
-*next observation* alone (default env arguments, ``exclude_current_positions_from_observation``):
+Evaluation env per data source (:func:`eval_env_spec`, the one place that decides):
 
-- Hopper-v5: obs = [qpos[1:], clip(qvel, -10, 10)]; unhealthy when z = obs[0] <= 0.7,
+- ``builtin``: the task's v5 env, the one :func:`make_env` generates the built-in data with.
+- ``d4rl``: the task's v4 env. D4RL's data were made with gym's v2-era env classes; Gymnasium's v4
+  envs keep their MuJoCo models (``walker2d.xml``: right foot friction 0.9, left 1.9, where
+  Walker2d-v5's ``walker2d_v5.xml`` has 1.9 for both) and their reward (the alive bonus on every
+  step, the terminal one included; v5 pays it only while healthy). v5 with ``xml_file`` set to
+  the v2-era XML would keep v5's reward, so v4 is the closer match. For halfcheetah v4 and v5 are
+  the same MDP; d4rl uses v4 for all three envs alike.
+- ``minari``: the env the dataset's ``metadata.json`` records (its ``env_spec``: id and kwargs; a
+  v2/v3 id, not makeable in Gymnasium, becomes v4), else v5 (Minari's published ``mujoco``
+  datasets are collected on v5).
+
+The termination functions reproduce the ``terminated`` flag of Gymnasium's v4 and v5 envs (the
+same rules in both) from the *next observation* alone (default env arguments,
+``exclude_current_positions_from_observation``):
+
+- Hopper: obs = [qpos[1:], clip(qvel, -10, 10)]; unhealthy when z = obs[0] <= 0.7,
   |angle = obs[1]| >= 0.2, or any of obs[1:] outside (-100, 100). The env checks the unclipped
   qvel against +-100; a velocity clipped to +-10 in the observation cannot be seen past 10, so the
   check is exact whenever |qvel| < 100 (always, in practice).
-- Walker2d-v5: unhealthy when z = obs[0] not in (0.8, 2.0) or angle = obs[1] not in (-1, 1).
-- HalfCheetah-v5: never terminates.
+- Walker2d: unhealthy when z = obs[0] not in (0.8, 2.0) or angle = obs[1] not in (-1, 1).
+- HalfCheetah: never terminates.
 """
 
 from __future__ import annotations
 
+import os
+import warnings
 from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cache
 
 import gymnasium as gym
 import torch
+from gymnasium.envs.registration import parse_env_id
 
+from ocean_bench import OceanBenchError
 from ocean_bench.data.tasks import get_task
 
 TerminationFn = Callable[[torch.Tensor], torch.Tensor]
 
 
 def make_env(task_or_env: str, **kwargs) -> gym.Env:
-    """A Gymnasium env for a task name (``hopper-random-v2``) or an env name (``hopper``)."""
+    """The v5 env that generates built-in data, for a task name (``hopper-random-v2``) or an env
+    name (``hopper``)."""
     name = task_or_env if "-" in task_or_env else f"{task_or_env}-random-v2"
     return gym.make(get_task(name).gym_id, **kwargs)
+
+
+#: data sources :func:`eval_env_spec` knows (``auto`` is resolved to one of them when data load)
+EVAL_SOURCES = ("builtin", "d4rl", "minari")
+#: the Gymnasium version of the envs that match gym's v2-era ones, which made D4RL's data
+V2_ERA_VERSION = 4
+
+
+@dataclass(frozen=True)
+class EvalEnv:
+    """A Gymnasium env to evaluate policies on: ``env_id`` made with ``kwargs`` (sorted (name,
+    value) pairs); ``model_file`` is the basename of the MuJoCo XML it loads."""
+
+    env_id: str
+    kwargs: tuple[tuple[str, object], ...]
+    model_file: str
+
+    def make(self) -> gym.Env:
+        return _make(self.env_id, self.kwargs)
+
+
+def _make(env_id: str, kwargs: tuple[tuple[str, object], ...]) -> gym.Env:
+    with warnings.catch_warnings():
+        # gym.make says v4 "is out of date"; v4 is chosen on purpose for v2-era data (module docstring)
+        warnings.filterwarnings("ignore", message=r".*is out of date", category=DeprecationWarning)
+        return gym.make(env_id, **dict(kwargs))
+
+
+@cache
+def _model_file(env_id: str, kwargs: tuple[tuple[str, object], ...]) -> str:
+    env = _make(env_id, kwargs)
+    try:
+        return os.path.basename(env.unwrapped.fullpath)
+    finally:
+        env.close()
+
+
+def _frozen(value):
+    """JSON values -> hashable ones (lists become tuples, dicts sorted pairs)."""
+    if isinstance(value, list):
+        return tuple(_frozen(v) for v in value)
+    if isinstance(value, dict):
+        return tuple(sorted((k, _frozen(v)) for k, v in value.items()))
+    return value
+
+
+def _env(env_id: str, kwargs: dict, what: str) -> EvalEnv:
+    frozen = _frozen({k: v for k, v in kwargs.items() if k != "render_mode"})
+    try:
+        return EvalEnv(env_id, frozen, _model_file(env_id, frozen))
+    except (TypeError, ValueError, OSError, gym.error.Error) as exc:
+        detail = " ".join(str(exc).split())
+        raise OceanBenchError(f"{what}: cannot make {env_id} with {dict(frozen)} ({detail})") from None
+
+
+def eval_env_spec(task: str, source: str, recorded: dict | None = None) -> EvalEnv:
+    """The env that made ``source``'s data for ``task`` (rules in the module docstring).
+    ``recorded``: a Minari dataset's env spec, {"id": str, "kwargs": dict} (see
+    :func:`ocean_bench.data.minari.minari_env_spec`), None when it records none."""
+    info = get_task(task)
+    _, name, latest = parse_env_id(info.gym_id)
+    if source == "builtin":
+        return _env(info.gym_id, {}, f"built-in data of {task}")
+    if source == "d4rl":
+        return _env(f"{name}-v{V2_ERA_VERSION}", {}, f"D4RL data of {task}")
+    if source == "minari":
+        if recorded is None:
+            return _env(info.gym_id, {}, f"Minari data of {task}")
+        ns, rec_name, version = parse_env_id(recorded["id"])
+        if ns is not None or rec_name != name or version not in (2, 3, 4, 5):
+            raise OceanBenchError(f"Minari data of {task} record env {recorded['id']!r}; "
+                                  f"allowed: {name}-v2 .. {name}-v{latest}")
+        version = max(version, V2_ERA_VERSION)
+        return _env(f"{name}-v{version}", recorded.get("kwargs") or {},
+                    f"Minari data of {task} (recorded env {recorded['id']})")
+    raise OceanBenchError(f"unknown data source {source!r} for the evaluation env; valid: {', '.join(EVAL_SOURCES)}")
 
 
 def hopper_terminated(next_obs: torch.Tensor) -> torch.Tensor:

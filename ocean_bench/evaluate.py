@@ -6,19 +6,20 @@ import numpy as np
 import torch
 
 from ocean_bench.data.tasks import TaskInfo
-from ocean_bench.envs import make_env
+from ocean_bench.envs import EvalEnv
 
 
 class EnvPool:
-    """Environments for evaluation, made once per run and reused (reset with a seed restores an
-    env completely, so reuse does not change results)."""
+    """Copies of one evaluation env (``env``, from :func:`ocean_bench.envs.eval_env_spec`), made
+    once per run and reused (reset with a seed restores an env completely, so reuse does not
+    change results)."""
 
-    def __init__(self, task: TaskInfo) -> None:
-        self.task, self.envs = task, []
+    def __init__(self, env: EvalEnv) -> None:
+        self.env, self.envs = env, []
 
     def get(self, n: int) -> list:
         while len(self.envs) < n:
-            self.envs.append(make_env(self.task.name))
+            self.envs.append(self.env.make())
         return self.envs[:n]
 
     def close(self) -> None:
@@ -27,14 +28,15 @@ class EnvPool:
         self.envs = []
 
 
-def evaluate(act_fn, task: TaskInfo, episodes: int, seed: int, device: str = "cpu",
-             pool: EnvPool | None = None) -> dict[str, float]:
-    """Run ``episodes`` episodes side by side (episode i reset with ``seed + i``), one batched
-    policy call per time step. ``act_fn``: (B, obs_dim) tensor -> (B, act_dim) tensor.
+def evaluate(act_fn, task: TaskInfo, episodes: int, seed: int, env: EvalEnv | EnvPool,
+             device: str = "cpu") -> dict[str, float]:
+    """Run ``episodes`` episodes of ``env`` (an :class:`EnvPool` to reuse, or an :class:`EvalEnv`
+    to make and close) side by side (episode i reset with ``seed + i``), one batched policy call
+    per time step. ``act_fn``: (B, obs_dim) tensor -> (B, act_dim) tensor.
 
     Returns return_mean/std, length_mean, normalized_mean/std (D4RL score x 100)."""
-    own = pool is None
-    pool = pool or EnvPool(task)
+    own = isinstance(env, EvalEnv)
+    pool = EnvPool(env) if own else env
     envs = pool.get(episodes)
     obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)])
     returns = np.zeros(episodes)

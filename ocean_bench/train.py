@@ -31,7 +31,7 @@ from ocean_bench.data import load_dataset
 from ocean_bench.data.tasks import get_task, task_hparams
 from ocean_bench.dynamics.ensemble import DynamicsModel
 from ocean_bench.dynamics.train import get_ensemble
-from ocean_bench.envs import termination_fn
+from ocean_bench.envs import eval_env_spec, termination_fn
 from ocean_bench.evaluate import EnvPool, evaluate
 from ocean_bench.rollout import make_rollout
 from ocean_bench.store import write_manifest, write_run, write_samples
@@ -197,7 +197,8 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     loss_sum: dict[str, torch.Tensor] = {}
     loss_n = 0
     refills: list[dict] = []
-    envs = EnvPool(task)
+    eval_env = eval_env_spec(task.name, ds.source, ds.meta.get("env_spec"))
+    envs = EnvPool(eval_env)
     t_setup = time.perf_counter() - t0
     for step in range(first_step, spec.total_steps + 1):
         if (step - 1) % settings["rollout_freq"] == 0:
@@ -225,7 +226,7 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
             te = time.perf_counter()
             episodes = spec.final_eval_episodes if final else spec.eval_episodes
             ev = evaluate(lambda o: agent.act(o, deterministic=True), task, episodes,
-                          seed=10_000 * (spec.seed + 1) + step, device=dev, pool=envs)
+                          seed=10_000 * (spec.seed + 1) + step, env=envs, device=dev)
             timing["eval_s"] += time.perf_counter() - te
             losses_now = {k: float(loss_sum[k]) / loss_n if k in loss_sum else math.nan
                           for k in (*LOSS_KEYS, *EXTRA_LOSS_KEYS)}
@@ -236,7 +237,8 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
                 raise RunDiverged(f"run {spec.run_id} diverged at step {step}: non-finite {', '.join(bad) or 'return'}")
             roll = {k: _mean_finite([r[k] for r in refills]) for k in ROLLOUT_KEYS}
             elapsed = elapsed_before + time.perf_counter() - t0
-            rows.append(_row(spec, ds, step, final, episodes, ev, losses_now, roll, dyn_record, elapsed, settings))
+            rows.append(_row(spec, ds, eval_env, step, final, episodes, ev, losses_now, roll, dyn_record, elapsed,
+                             settings))
             loss_sum = {}
             loss_n, refills = 0, []
             if ckpt_path is not None and not final and step % ckpt_every == 0:
@@ -246,6 +248,7 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     timing.update(setup_s=t_setup, total_s=elapsed_before + time.perf_counter() - t0)
     samples = state_samples(real, fake, gen, spec)
     extra = {"samples": samples, "data": {"source": ds.source, "fingerprint": ds.fingerprint, "transitions": len(ds)},
+             "eval_env": {"id": eval_env.env_id, "model_file": eval_env.model_file, "kwargs": dict(eval_env.kwargs)},
              "dynamics": dyn_record, "settings": settings, "timing": timing, "resumed_from_step": resumed_from}
     return pd.DataFrame(rows), extra
 
@@ -273,13 +276,14 @@ def _mean_finite(values: list[float]) -> float:
     return float(np.mean(finite)) if finite else float("nan")
 
 
-def _row(spec: RunSpec, ds, step, final, episodes, ev, losses, roll, dyn_record, wall, settings) -> dict:
+def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, dyn_record, wall, settings) -> dict:
     r = spec.rollout
     return {
         "run_id": spec.run_id, "suite": spec.suite, "task": spec.data.task, "algo": spec.agent.algo,
         "rollout": r.strategy, "n": r.n, "delta": str(r.delta), "u_T": str(r.u_T), "selection": r.selection,
         "estimator": r.estimator, "lam": float(r.lam), "seed": spec.seed, "profile": spec.profile,
         "config_hash": spec.config_hash, "data_source": ds.source, "data_fingerprint": ds.fingerprint,
+        "eval_env_id": eval_env.env_id, "eval_model_file": eval_env.model_file,
         "rollout_length": settings["rollout_length"], "penalty_coef": settings.get("penalty_coef", math.nan),
         "cql_weight": settings.get("cql_weight", math.nan), "adv_weight": settings.get("adv_weight", math.nan),
         "step": step, "final": final, "eval_episodes": episodes,

@@ -13,7 +13,8 @@ from ocean_bench.train import run
 
 EXPECTED_COLUMNS = {
     "run_id", "suite", "task", "algo", "rollout", "n", "delta", "u_T", "selection", "estimator", "lam", "seed",
-    "profile", "config_hash", "data_source", "data_fingerprint", "rollout_length", "penalty_coef", "step", "final",
+    "profile", "config_hash", "data_source", "data_fingerprint", "eval_env_id", "eval_model_file", "rollout_length",
+    "penalty_coef", "step", "final",
     "eval_episodes", "normalized_score_mean", "normalized_score_std", "return_mean", "return_std",
     "episode_length_mean", "actor_loss", "critic_loss", "alpha", "q_mean", "rollout_transitions",
     "rollout_frac_explored", "rollout_frac_truncated", "rollout_mean_length", "rollout_u_policy_q10",
@@ -48,6 +49,27 @@ def test_run_writes_parquet_and_manifest(tmp_path):
     assert man["config"]["rollout"]["strategy"] == "mbpo" and "torch" in man["versions"]
     assert man["data"]["fingerprint"] == df["data_fingerprint"].iloc[0]
     assert not list(tmp_path.rglob("*.tmp*"))
+    assert set(zip(loaded["eval_env_id"], loaded["eval_model_file"])) == {("Hopper-v5", "hopper.xml")}
+    assert man["eval_env"] == {"id": "Hopper-v5", "model_file": "hopper.xml", "kwargs": {}}
+
+
+@pytest.mark.slow
+def test_d4rl_walker2d_run_is_evaluated_on_the_model_that_made_the_data(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from h5_fixtures import d4rl_arrays, write_d4rl
+
+    from ocean_bench.data.d4rl import d4rl_path
+
+    task = "walker2d-medium-v2"
+    monkeypatch.setenv("D4RL_DATASET_DIR", str(tmp_path / "d4rl"))
+    write_d4rl(d4rl_path(task), d4rl_arrays(obs_dim=17, act_dim=6, episodes=[(1000, "timeout")] * 3, nq=9, nv=9))
+    spec = tiny_spec(task=task)
+    spec = replace(spec, data=replace(spec.data, source="d4rl"))
+    df = run(spec, tmp_path / "results")
+    assert (df["data_source"] == "d4rl").all()
+    assert set(zip(df["eval_env_id"], df["eval_model_file"])) == {("Walker2d-v4", "walker2d.xml")}
+    assert read_manifest(tmp_path / "results", "test", spec.run_id)["eval_env"]["id"] == "Walker2d-v4"
 
 
 @pytest.mark.slow
@@ -129,6 +151,7 @@ def test_evaluation_with_reused_envs_equals_fresh_envs():
     import torch
 
     from ocean_bench.data.tasks import get_task
+    from ocean_bench.envs import eval_env_spec
     from ocean_bench.evaluate import EnvPool, evaluate
 
     task = get_task("hopper-random-v2")
@@ -137,11 +160,12 @@ def test_evaluation_with_reused_envs_equals_fresh_envs():
     def act(o):
         return torch.tanh(o @ w)
 
-    pool = EnvPool(task)
-    first = evaluate(act, task, 3, seed=5, pool=pool)
-    evaluate(act, task, 2, seed=99, pool=pool)  # the pool's envs are used for something else
-    again = evaluate(act, task, 3, seed=5, pool=pool)
-    fresh = evaluate(act, task, 3, seed=5)
+    env = eval_env_spec(task.name, "builtin")
+    pool = EnvPool(env)
+    first = evaluate(act, task, 3, seed=5, env=pool)
+    evaluate(act, task, 2, seed=99, env=pool)  # the pool's envs are used for something else
+    again = evaluate(act, task, 3, seed=5, env=pool)
+    fresh = evaluate(act, task, 3, seed=5, env=env)
     assert first == again == fresh
 
 

@@ -210,3 +210,23 @@ def test_reads_a_dataset_written_by_minari_itself(minari_home):
     np.testing.assert_allclose(ds.next_observations, np.concatenate([e.observations[1:] for e in eps]), rtol=1e-6)
     np.testing.assert_array_equal(ds.terminals, np.concatenate([e.terminations for e in eps]))
     np.testing.assert_allclose(ds.episode_returns(), [e.rewards.sum() for e in eps], rtol=1e-5)
+
+
+@pytest.mark.parametrize("env_spec, expected", [
+    (json.dumps({"id": "Hopper-v4", "kwargs": {"ctrl_cost_weight": 0.002}}),  # Minari writes a JSON string
+     {"id": "Hopper-v4", "kwargs": {"ctrl_cost_weight": 0.002}}),
+    ({"id": "Hopper-v5", "max_episode_steps": 1000}, {"id": "Hopper-v5", "kwargs": {}}),  # an object, no kwargs
+    ("{not json", None),
+    (json.dumps({"max_episode_steps": 1000}), None),  # no id
+])
+def test_env_spec_of_the_metadata_is_read(minari_home, env_spec, expected):
+    write_minari(minari_home, minari_id(TASK), minari_episodes(), meta_overrides={"env_spec": env_spec})
+    assert load_minari(TASK).meta["env_spec"] == expected
+
+
+def test_env_spec_absent_is_none(minari_home):
+    data = write_minari(minari_home, minari_id(TASK), minari_episodes())
+    meta = json.loads((data / "metadata.json").read_text())
+    del meta["env_spec"]
+    (data / "metadata.json").write_text(json.dumps(meta))
+    assert load_minari(TASK).meta["env_spec"] is None

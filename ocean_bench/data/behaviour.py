@@ -54,7 +54,7 @@ from ocean_bench.data.snapshots import (
     snapshot_state,
 )
 from ocean_bench.data.tasks import ENVS, get_task
-from ocean_bench.envs import make_env
+from ocean_bench.envs import eval_env_spec, make_env
 from ocean_bench.evaluate import EnvPool, evaluate
 
 #: rlkit's SAC settings, which D4RL's behaviour policies were trained with (lr 3e-4 everywhere)
@@ -233,7 +233,7 @@ def _train(cfg: BehaviourConfig, folder: Path, progress: ProgressFn) -> dict:
             _atomic_save(st, state_path)
         return {"step": step, "history": history, "dir": str(folder)}
 
-    pool = EnvPool(task)
+    pool = EnvPool(eval_env_spec(task.name, "builtin"))  # the v5 env the built-in data come from
     t0 = time.perf_counter()
     obs_t = torch.empty(1, obs_dim)
 
@@ -259,7 +259,7 @@ def _train(cfg: BehaviourConfig, folder: Path, progress: ProgressFn) -> dict:
         save_snapshot(snap, folder / "snapshots" / name)
         actor = actor_from_state(snap)  # evaluate exactly the fp16 weights that are kept
         g = torch.Generator().manual_seed(0)  # the mean action ignores it; keeps the global RNG untouched
-        res = evaluate(lambda o: actor(o, g)[2], task, cfg.eval_episodes, seed=10_000_000 + cfg.seed, pool=pool)
+        res = evaluate(lambda o: actor(o, g)[2], task, cfg.eval_episodes, seed=10_000_000 + cfg.seed, env=pool)
         recent = train_returns[-10:]
         ev = {"step": step, "snapshot": name, **res,
               "train_return_recent": float(np.mean(recent)) if recent else float("nan"),
@@ -374,7 +374,7 @@ def stochastic_score(env: str, snapshot: str, episodes: int = 10, seed: int = 20
     task = get_task(f"{env}-medium-v2")
     actor = actor_from_state(load_snapshot(run_dir(env) / "snapshots" / snapshot))
     g = torch.Generator().manual_seed(seed)
-    return evaluate(lambda o: actor(o, g)[0], task, episodes, seed=seed)
+    return evaluate(lambda o: actor(o, g)[0], task, episodes, seed=seed, env=eval_env_spec(task.name, "builtin"))
 
 
 def choose_expert(env: str, history: list[dict], within: float = EXPERT_CANDIDATES_WITHIN,

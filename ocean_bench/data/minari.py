@@ -4,7 +4,9 @@ no network).
 Root: ``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets`` (Minari's own rule). A dataset id
 ``mujoco/hopper/medium-v0`` lives in ``<root>/mujoco/hopper/medium-v0/data/`` with
 
-* ``metadata.json``: ``total_episodes``, ``total_steps``, ``data_format`` ("hdf5"), spaces, env spec;
+* ``metadata.json``: ``total_episodes``, ``total_steps``, ``data_format`` ("hdf5"), spaces, and
+  ``env_spec`` (Gymnasium's ``EnvSpec.to_json()`` of the env that made the data; its ``id`` and
+  ``kwargs`` pick the evaluation env, see :func:`ocean_bench.envs.eval_env_spec`);
 * ``main_data.hdf5``: one group ``episode_<k>`` per episode (k = 0, 1, ...) holding ``observations``
   (T+1, obs_dim) (first reset state to last successor), ``actions`` (T, act_dim), ``rewards`` (T,),
   ``terminations`` (T,), ``truncations`` (T,) and ``infos``.
@@ -85,6 +87,21 @@ def read_metadata(data_dir: Path) -> dict:
     if fmt != "hdf5":
         raise _bad(path, f"data_format is {fmt!r}; only Minari's 'hdf5' storage is read")
     return meta
+
+
+def minari_env_spec(meta: dict) -> dict | None:
+    """{"id": str, "kwargs": dict} of the env ``metadata.json`` records (its ``env_spec``: a JSON
+    string, as Minari writes it, or an object); None when absent or unreadable."""
+    spec = meta.get("env_spec")
+    if isinstance(spec, str):
+        try:
+            spec = json.loads(spec)
+        except ValueError:
+            return None
+    if not isinstance(spec, dict) or not isinstance(spec.get("id"), str):
+        return None
+    kwargs = spec.get("kwargs")
+    return {"id": spec["id"], "kwargs": kwargs if isinstance(kwargs, dict) else {}}
 
 
 def _episode_groups(f, path: Path, meta: dict) -> list:
@@ -190,7 +207,7 @@ def read_minari(task: str, data_dir: Path | None = None) -> Dataset:
         next_observations=cat["next"].astype(np.float32),
         terminals=cat["term"],
         timeouts=cat["tout"],
-        meta={"dir": str(data_dir), "episodes": len(parts["rew"]), **keep_meta},
+        meta={"dir": str(data_dir), "episodes": len(parts["rew"]), "env_spec": minari_env_spec(meta), **keep_meta},
     )
 
 

@@ -104,6 +104,24 @@ def test_table1_caption_and_formats(table1):
     assert "\\midrule\nAverage" in tex
 
 
+def test_caption_names_the_evaluation_env_and_model_file(tmp_path):
+    import pandas as pd
+
+    from ocean_bench.report.provenance import describe
+    from ocean_bench.store import run_path
+
+    new = write_synthetic_run(tmp_path, "s", "walker2d-medium-v2", "mopo", "mbpo", 0, [50.0])
+    write_synthetic_run(tmp_path, "s", "hopper-medium-v2", "mopo", "mbpo", 0, [40.0])  # made before the columns
+    path = run_path(tmp_path, "s", new)
+    df = pd.read_parquet(path)
+    df["eval_env_id"], df["eval_model_file"] = "Walker2d-v4", "walker2d.xml"
+    df.to_parquet(path, index=False)
+    text = describe(load_results(tmp_path, "s"))
+    assert "data (task, source, fingerprint on evaluation env (model file)): " in text
+    assert "walker2d-medium-v2 d4rl f00dfeed00000000 on Walker2d-v4 (walker2d.xml)" in text
+    assert "hopper-medium-v2 d4rl f00dfeed00000000 on eval env not recorded" in text
+
+
 def test_aggregates_table1(table1):
     res = table1
     aggs = {a.method: a for a in method_aggregates(res)}

@@ -42,11 +42,12 @@ def describe(res: SuiteResults, keys: list[CellKey] | None = None) -> str:
         f"{a} " + "/".join(f"{s:,}" for s in sorted({int(r.steps) for r in runs.itertuples() if r.key.algo == a}))
         for a in algos)
     episodes = "/".join(str(e) for e in sorted(set(runs["final_episodes"])))
-    data = "; ".join(f"{task} {src} {fp}" for task, src, fp in sorted(
-        {(r.key.task, r.data_source, r.data_fingerprint) for r in runs.itertuples()}))
+    data = "; ".join(f"{task} {src} {fp} on {env}" for task, src, fp, env in sorted(
+        {(r.key.task, r.data_source, r.data_fingerprint, r.eval_env) for r in runs.itertuples()}))
     text = (f"Suite {res.suite}, {res.profile} profile; seeds per cell: {_span(expected)} expected, "
             f"{_span(counts)} in the store (seed ids {', '.join(map(str, seed_ids))}); gradient steps: {steps}; "
-            f"final evaluation: {episodes} episodes; data (task, source, fingerprint): {data}.")
+            f"final evaluation: {episodes} episodes; data (task, source, fingerprint on evaluation env (model file)): "
+            f"{data}.")
     warn = warning(res, keys)
     return f"{warn} {text}" if warn else text
 

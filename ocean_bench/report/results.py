@@ -166,6 +166,9 @@ def load_results(root: Path, suite: str, profile: str | None = None) -> SuiteRes
         last = g.tail(LAST_N)
         runs.append({"run_id": run_id, "seed": int(f["seed"]), "key": f["key"], "profile": f["profile"],
                      "data_source": f["data_source"], "data_fingerprint": f["data_fingerprint"],
+                     # the env the run was evaluated on, e.g. "Walker2d-v4 (walker2d.xml)"
+                     "eval_env": (f"{f['eval_env_id']} ({f['eval_model_file']})"
+                                  if isinstance(f.get("eval_env_id"), str) else "eval env not recorded"),
                      "steps": int(f["step"]), "final_episodes": int(f["eval_episodes"]),
                      "final_score": float(f["normalized_score_mean"]),
                      "last_score": float(last["normalized_score_mean"].mean()), "last_n": len(last)})

@@ -28,6 +28,7 @@ same rules in both) from the *next observation* alone (default env arguments,
 
 from __future__ import annotations
 
+import json
 import os
 import warnings
 from collections.abc import Callable
@@ -55,53 +56,56 @@ def make_env(task_or_env: str, **kwargs) -> gym.Env:
 EVAL_SOURCES = ("builtin", "d4rl", "minari")
 #: the Gymnasium version of the envs that match gym's v2-era ones, which made D4RL's data
 V2_ERA_VERSION = 4
+#: env arguments that change termination or the observation, which the termination functions
+#: below (and the data's observation layout) assume at their defaults
+FIXED_KWARGS = ("terminate_when_unhealthy", "healthy_z_range", "healthy_angle_range", "healthy_state_range",
+                "exclude_current_positions_from_observation")
 
 
 @dataclass(frozen=True)
 class EvalEnv:
-    """A Gymnasium env to evaluate policies on: ``env_id`` made with ``kwargs`` (sorted (name,
-    value) pairs); ``model_file`` is the basename of the MuJoCo XML it loads."""
+    """A Gymnasium env to evaluate policies on: ``env_id`` made with the arguments ``kwargs_json``
+    (a JSON object, sorted keys); ``model_file`` is the basename of the MuJoCo XML it loads."""
 
     env_id: str
-    kwargs: tuple[tuple[str, object], ...]
+    kwargs_json: str
     model_file: str
 
+    @property
+    def kwargs(self) -> dict:
+        return json.loads(self.kwargs_json)
+
     def make(self) -> gym.Env:
-        return _make(self.env_id, self.kwargs)
+        return _make(self.env_id, self.kwargs_json)
 
 
-def _make(env_id: str, kwargs: tuple[tuple[str, object], ...]) -> gym.Env:
+def _make(env_id: str, kwargs_json: str) -> gym.Env:
     with warnings.catch_warnings():
         # gym.make says v4 "is out of date"; v4 is chosen on purpose for v2-era data (module docstring)
         warnings.filterwarnings("ignore", message=r".*is out of date", category=DeprecationWarning)
-        return gym.make(env_id, **dict(kwargs))
+        return gym.make(env_id, **json.loads(kwargs_json))
 
 
 @cache
-def _model_file(env_id: str, kwargs: tuple[tuple[str, object], ...]) -> str:
-    env = _make(env_id, kwargs)
+def _model_file(env_id: str, kwargs_json: str) -> str:
+    env = _make(env_id, kwargs_json)
     try:
         return os.path.basename(env.unwrapped.fullpath)
     finally:
         env.close()
 
 
-def _frozen(value):
-    """JSON values -> hashable ones (lists become tuples, dicts sorted pairs)."""
-    if isinstance(value, list):
-        return tuple(_frozen(v) for v in value)
-    if isinstance(value, dict):
-        return tuple(sorted((k, _frozen(v)) for k, v in value.items()))
-    return value
-
-
 def _env(env_id: str, kwargs: dict, what: str) -> EvalEnv:
-    frozen = _frozen({k: v for k, v in kwargs.items() if k != "render_mode"})
+    kwargs = {k: v for k, v in kwargs.items() if k != "render_mode"}
+    fixed = [k for k in FIXED_KWARGS if k in kwargs]
+    if fixed:
+        raise OceanBenchError(f"{what}: env argument{'s' if len(fixed) > 1 else ''} {', '.join(fixed)} "
+                              f"change termination or the observation; only the defaults are supported")
+    kwargs_json = json.dumps(kwargs, sort_keys=True)
     try:
-        return EvalEnv(env_id, frozen, _model_file(env_id, frozen))
+        return EvalEnv(env_id, kwargs_json, _model_file(env_id, kwargs_json))
     except (TypeError, ValueError, OSError, gym.error.Error) as exc:
-        detail = " ".join(str(exc).split())
-        raise OceanBenchError(f"{what}: cannot make {env_id} with {dict(frozen)} ({detail})") from None
+        raise OceanBenchError(f"{what}: cannot make {env_id} with {kwargs} ({' '.join(str(exc).split())})") from None
 
 
 def eval_env_spec(task: str, source: str, recorded: dict | None = None) -> EvalEnv:
@@ -117,12 +121,14 @@ def eval_env_spec(task: str, source: str, recorded: dict | None = None) -> EvalE
     if source == "minari":
         if recorded is None:
             return _env(info.gym_id, {}, f"Minari data of {task}")
-        ns, rec_name, version = parse_env_id(recorded["id"])
-        if ns is not None or rec_name != name or version not in (2, 3, 4, 5):
+        try:
+            ns, rec_name, version = parse_env_id(recorded["id"])
+        except gym.error.Error:
+            ns = rec_name = version = None
+        if ns is not None or rec_name != name or version not in range(2, latest + 1):
             raise OceanBenchError(f"Minari data of {task} record env {recorded['id']!r}; "
                                   f"allowed: {name}-v2 .. {name}-v{latest}")
-        version = max(version, V2_ERA_VERSION)
-        return _env(f"{name}-v{version}", recorded.get("kwargs") or {},
+        return _env(f"{name}-v{max(version, V2_ERA_VERSION)}", recorded.get("kwargs") or {},
                     f"Minari data of {task} (recorded env {recorded['id']})")
     raise OceanBenchError(f"unknown data source {source!r} for the evaluation env; valid: {', '.join(EVAL_SOURCES)}")
 

@@ -157,6 +157,7 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
 
     report("data", 0, 1)
     ds = load_dataset(spec.data)
+    eval_env = eval_env_spec(task.name, ds.source, ds.meta.get("env_spec"))  # the env that made the data
     report("data", 1, 1)
 
     model_seed = 0 if spec.dynamics.share_across_seeds else spec.seed
@@ -197,7 +198,6 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     loss_sum: dict[str, torch.Tensor] = {}
     loss_n = 0
     refills: list[dict] = []
-    eval_env = eval_env_spec(task.name, ds.source, ds.meta.get("env_spec"))
     envs = EnvPool(eval_env)
     t_setup = time.perf_counter() - t0
     for step in range(first_step, spec.total_steps + 1):
@@ -248,7 +248,7 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     timing.update(setup_s=t_setup, total_s=elapsed_before + time.perf_counter() - t0)
     samples = state_samples(real, fake, gen, spec)
     extra = {"samples": samples, "data": {"source": ds.source, "fingerprint": ds.fingerprint, "transitions": len(ds)},
-             "eval_env": {"id": eval_env.env_id, "model_file": eval_env.model_file, "kwargs": dict(eval_env.kwargs)},
+             "eval_env": {"id": eval_env.env_id, "model_file": eval_env.model_file, "kwargs": eval_env.kwargs},
              "dynamics": dyn_record, "settings": settings, "timing": timing, "resumed_from_step": resumed_from}
     return pd.DataFrame(rows), extra
 

@@ -29,7 +29,7 @@ def test_walker2d_foot_friction_per_data_source(task):
     assert _foot_frictions(builtin.make()) == (1.9, 1.9)
     # built-in data are generated on v5 (make_env), and evaluated on the same env
     data_env = make_env(task)
-    assert data_env.spec.id == builtin.env_id == "Walker2d-v5" and data_env.spec.kwargs == dict(builtin.kwargs)
+    assert data_env.spec.id == builtin.env_id == "Walker2d-v5" and data_env.spec.kwargs == builtin.kwargs == {}
     assert _foot_frictions(data_env) == (1.9, 1.9)
 
 
@@ -47,6 +47,10 @@ def test_minari_evaluates_on_the_env_its_metadata_records():
         eval_env_spec(task, "minari", {"id": "Hopper-v5", "kwargs": {}})
     with pytest.raises(OceanBenchError, match=r"cannot make Walker2d-v5 with \{'xml_file': '/nowhere/w.xml'\}"):
         eval_env_spec(task, "minari", {"id": "Walker2d-v5", "kwargs": {"xml_file": "/nowhere/w.xml"}})
+    with pytest.raises(OceanBenchError, match=r"Minari .*: env argument healthy_z_range change termination or the obs"):
+        eval_env_spec(task, "minari", {"id": "Walker2d-v5", "kwargs": {"healthy_z_range": [0.5, 2.0]}})
+    with pytest.raises(OceanBenchError, match=r"record env 'not an id!'; allowed"):
+        eval_env_spec(task, "minari", {"id": "not an id!", "kwargs": {}})
     with pytest.raises(OceanBenchError, match="unknown data source 'auto' for the evaluation env; valid: builtin"):
         eval_env_spec(task, "auto")
 

@@ -8,11 +8,14 @@ Evaluation env per data source (:func:`eval_env_spec`, the one place that decide
   envs keep their MuJoCo models (``walker2d.xml``: right foot friction 0.9, left 1.9, where
   Walker2d-v5's ``walker2d_v5.xml`` has 1.9 for both) and their reward (the alive bonus on every
   step, the terminal one included; v5 pays it only while healthy). v5 with ``xml_file`` set to
-  the v2-era XML would keep v5's reward, so v4 is the closer match. For halfcheetah v4 and v5 are
-  the same MDP; d4rl uses v4 for all three envs alike.
+  the v2-era XML would keep v5's reward, so v4 is the closer match. Hopper v4 and v5 share
+  ``hopper.xml`` (only that reward differs); halfcheetah v4 and v5 are the same MDP; d4rl uses v4
+  for all three envs alike. (Gymnasium's ``walker2d.xml`` is gym's model
+  rewritten without ``coordinate="global"``, which MuJoCo >= 2.3.3 no longer reads; same bodies,
+  joints, geoms, frictions and actuators.)
 - ``minari``: the env the dataset's ``metadata.json`` records (its ``env_spec``: id and kwargs; a
-  v2/v3 id, not makeable in Gymnasium, becomes v4), else v5 (Minari's published ``mujoco``
-  datasets are collected on v5).
+  v2/v3 id, not makeable in Gymnasium, becomes v4; arguments that change termination or the
+  observation are refused), else v5 (Minari's published ``mujoco`` datasets are collected on v5).
 
 The termination functions reproduce the ``terminated`` flag of Gymnasium's v4 and v5 envs (the
 same rules in both) from the *next observation* alone (default env arguments,

@@ -97,7 +97,7 @@ def test_update_order_is_offlinerl_kits(algo, order):
     if order == "critic_first":
         before._critic_step(batch)
     expected, _ = before.actor_loss(batch["observations"])
-    assert float(info["actor_loss"]) == pytest.approx(float(expected), rel=1e-6)
+    assert float(info["actor_loss"]) == pytest.approx(float(expected.detach()), rel=1e-6)
 
 
 def test_rambo_target_entropy_and_alpha_lr():

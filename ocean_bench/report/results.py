@@ -215,6 +215,9 @@ def load_results(root: Path, suite: str, profile: str | None = None) -> SuiteRes
         roll = {c: _weighted(g[c], gap) if c in g else float("nan") for c in ("rollout_length", *ROLLOUT_STATS)}
         runs.append({"run_id": run_id, "seed": int(f["seed"]), "key": f["key"], "profile": f["profile"],
                      "data_source": f["data_source"], "data_fingerprint": f["data_fingerprint"],
+                     # the env the run was evaluated on, e.g. "Walker2d-v4 (walker2d.xml)"
+                     "eval_env": (f"{f['eval_env_id']} ({f['eval_model_file']})"
+                                  if isinstance(f.get("eval_env_id"), str) else "eval env not recorded"),
                      "steps": int(f["step"]), "final_episodes": int(f["eval_episodes"]),
                      "final_score": float(f["normalized_score_mean"]),
                      "last_score": float(last.mean()), "last_n": len(last), **roll})

@@ -37,12 +37,14 @@ SAC_DEFAULTS: dict = {"actor_lr_schedule": "constant", "alpha_clamp": False, "mo
 AGENT_RESOLVED = ("real_ratio", "rollout_freq", "actor_lr_schedule", "alpha_clamp", "model_retain_rollouts",
                   "alpha_lr", "target_entropy", "update_order")
 #: per-algorithm dynamics training (OfflineRL-Kit): run_rambo.py trains its own model with lr 3e-4,
-#: holdout ratio 0.1, log-variance bound coefficient 0.001 and patience 10; MOPO and COMBO share the
+#: holdout ratio 0.1, log-variance bound coefficient 0.001 and patience 10, on observations it has
+#: normalised (so the model's targets s' - s are in units of the observations' std); MOPO and COMBO share the
 #: defaults below. Used where DynamicsConfig says None (see :func:`resolve_dynamics`).
 ALGO_DYNAMICS_DEFAULTS: dict[str, dict] = {
-    "mopo": {"lr": 1e-3, "holdout_ratio": 0.2, "logvar_loss_coef": 0.01, "patience": 5},
-    "combo": {"lr": 1e-3, "holdout_ratio": 0.2, "logvar_loss_coef": 0.01, "patience": 5},
-    "rambo": {"lr": 3e-4, "holdout_ratio": 0.1, "logvar_loss_coef": 0.001, "patience": 10},
+    "mopo": {"lr": 1e-3, "holdout_ratio": 0.2, "logvar_loss_coef": 0.01, "patience": 5, "target_scale": "none"},
+    "combo": {"lr": 1e-3, "holdout_ratio": 0.2, "logvar_loss_coef": 0.01, "patience": 5, "target_scale": "none"},
+    "rambo": {"lr": 3e-4, "holdout_ratio": 0.1, "logvar_loss_coef": 0.001, "patience": 10,
+              "target_scale": "obs_std"},
 }
 LR_SCHEDULES = ("cosine", "constant")
 #: which members and output dimensions the uncertainty estimators see (see dynamics/uncertainty.py)
@@ -104,6 +106,10 @@ class DynamicsConfig:
     #: each member trains on its own bootstrap resample (with replacement) of the training set, drawn
     #: once and reshuffled every epoch, as OfflineRL-Kit; False: every member sees the whole set
     bootstrap: bool = True
+    #: units of the next-state targets: "none" (raw) or "obs_std" (divided by the dataset's observation
+    #: std + 1e-3, as OfflineRL-Kit's RAMBO trains on normalised observations: the log-variance bounds,
+    #: holdout MSE and the uncertainty estimators then work in those units); None: the algorithm's default
+    target_scale: str | None = None
     #: one model per task shared by all seeds and variants (the paper's protocol)
     share_across_seeds: bool = True
     #: matmuls of training in fp32, or in bf16 (opt-in, faster: autocast; loss, gradients'
@@ -112,6 +118,7 @@ class DynamicsConfig:
 
     def __post_init__(self) -> None:
         check_precision("dynamics precision", self.precision)
+        check_choice("target_scale", self.target_scale, ("none", "obs_std"), none_ok=True)
 
 
 @dataclass(frozen=True)

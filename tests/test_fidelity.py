@@ -207,10 +207,10 @@ def test_rambo_bc_regresses_a_sampled_action():
     obs, act = torch.randn(16, OBS), torch.rand(16, ACT) * 2 - 1
     loss = agent.bc_loss(obs, act, torch.Generator().manual_seed(3))
     sampled, _, _ = agent.actor(obs, torch.Generator().manual_seed(3))
-    assert float(loss) == pytest.approx(float((sampled - act).square().mean()))
+    assert float(loss.detach()) == pytest.approx(float((sampled - act).square().mean().detach()))
     nll = RAMBO(AgentConfig(algo="rambo", hidden=(8,), bc_objective="nll"), OBS, ACT, 0.0, 1)
     nll.actor.load_state_dict(agent.actor.state_dict())
-    assert float(nll.bc_loss(obs, act)) != pytest.approx(float(loss))
+    assert float(nll.bc_loss(obs, act).detach()) != pytest.approx(float(loss.detach()))
 
 
 def test_rambo_bc_shrinks_the_policy_std_as_offlinerl_kits():
@@ -323,3 +323,34 @@ def test_agents_are_made_with_their_resolved_defaults():
     combo = COMBO(AgentConfig(algo="combo", hidden=(8,), combo_critic_hidden=(8,)), OBS, ACT, 1.0, 0.5)
     assert (mopo.cfg.actor_lr_schedule, mopo.cfg.alpha_clamp) == ("cosine", True)
     assert (combo.cfg.actor_lr_schedule, combo.cfg.alpha_clamp) == ("cosine", False)
+
+
+def test_rambo_model_learns_in_units_of_the_observations_std():
+    """target_scale "obs_std" (RAMBO's default): the same training as on normalised observations --
+    gradients equal those of an unscaled twin fitted to targets / scale -- and u in those units."""
+    from ocean_bench.dynamics.train import ensemble_loss, holdout_mse
+
+    assert resolve_dynamics(DynamicsConfig(), "rambo").target_scale == "obs_std"
+    assert resolve_dynamics(DynamicsConfig(), "mopo").target_scale == "none"
+    cfg = DynamicsConfig(num_members=3, num_elites=2, hidden=(8,), weight_decay=(1e-4, 1e-4))
+    torch.manual_seed(0)
+    scaled = EnsembleDynamics(OBS, ACT, dataclasses.replace(cfg, target_scale="obs_std"))
+    plain = EnsembleDynamics(OBS, ACT, dataclasses.replace(cfg, target_scale="none"))
+    plain.load_state_dict(scaled.state_dict())
+    obs = torch.randn(64, OBS) * torch.tensor([0.1, 1.0, 5.0, 20.0])
+    scaled.set_target_scale(obs)
+    scale = torch.cat([obs.std(0, unbiased=False) + 1e-3, torch.ones(1)])
+    assert torch.allclose(scaled.target_scale, scale)
+    inputs, targets = torch.randn(3, 32, OBS + ACT), torch.randn(3, 32, OBS + 1) * scale
+    mean_s, logvar_s = scaled(inputs)
+    mean_p, logvar_p = plain(inputs)
+    assert torch.allclose(mean_s, mean_p * scale) and torch.allclose(logvar_s, logvar_p + 2 * scale.log())
+    ensemble_loss(scaled, inputs, targets).backward()
+    ensemble_loss(plain, inputs, targets / scale).backward()
+    for a, b in zip(scaled.parameters(), plain.parameters()):
+        assert torch.allclose(a.grad, b.grad, rtol=1e-4, atol=1e-6)
+    assert torch.allclose(holdout_mse(scaled, inputs, targets), holdout_mse(plain, inputs, targets / scale))
+    o, a = torch.randn(5, OBS), torch.rand(5, ACT)
+    u_scaled = DynamicsModel(scaled, termination_fn("halfcheetah")).uncertainty(o, a, "max_aleatoric")
+    u_plain = DynamicsModel(plain, termination_fn("halfcheetah")).uncertainty(o, a, "max_aleatoric")
+    assert torch.allclose(u_scaled, u_plain, rtol=1e-5)

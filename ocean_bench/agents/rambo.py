@@ -29,10 +29,11 @@ Settings are OfflineRL-Kit's run_rambo.py defaults (rollouts every 250 steps, a 
 refills, real ratio 0.5, adversarial updates of 1000 steps of batch 256 every 1000 steps, Adam 3e-4,
 50 BC epochs of batch 256 at lr 1e-4, alpha lr 3e-4 and target entropy -3, adv_weight per task; its
 own dynamics model: lr 3e-4, holdout 0.1, log-variance bound coefficient 0.001, patience 10, see
-``config.ALGO_DYNAMICS_DEFAULTS``). Differences from its code, on purpose: the mixture density is
-the joint one over the target's dimensions (OfflineRL-Kit mixes each dimension separately and sums
-the logs); BC batches are shuffled every epoch; the model works on raw observations (OfflineRL-Kit
-normalises the whole buffer; the model's inputs are standardised either way).
+``config.ALGO_DYNAMICS_DEFAULTS``, with its next-state targets in units of the observations' std, as
+OfflineRL-Kit's model on normalised observations: ``DynamicsConfig.target_scale``). Differences from
+its code, on purpose: the mixture density is the joint one over the target's dimensions
+(OfflineRL-Kit mixes each dimension separately and sums the logs); BC batches are shuffled every
+epoch (its loop draws a permutation it then does not use).
 """
 
 from __future__ import annotations

@@ -20,7 +20,12 @@ from ocean_bench.nn import EnsembleMLP
 
 
 class EnsembleDynamics(nn.Module):
-    """Gaussian ensemble over [s' - s, r]. ``elites`` is a (num_elites,) long buffer."""
+    """Gaussian ensemble over [s' - s, r]. ``elites`` is a (num_elites,) long buffer.
+
+    With ``cfg.target_scale`` "obs_std" the network predicts [(s' - s) / scale, r] (``target_scale``
+    buffer: the dataset's observation std + 1e-3, then 1 for the reward) and its log-variance bounds
+    apply there; :meth:`forward` still returns raw units (mean * scale, logvar + 2 log scale), whose
+    Gaussian NLL differs from the normalised one by a constant, so training is the same."""
 
     def __init__(self, obs_dim: int, act_dim: int, cfg: DynamicsConfig) -> None:
         super().__init__()
@@ -33,10 +38,18 @@ class EnsembleDynamics(nn.Module):
         self.register_buffer("input_mean", torch.zeros(obs_dim + act_dim))
         self.register_buffer("input_std", torch.ones(obs_dim + act_dim))
         self.register_buffer("elites", torch.arange(cfg.num_elites))
+        self.register_buffer("target_scale", torch.ones(out_dim))
+        self.scaled = self.cfg.target_scale == "obs_std"
 
     def set_input_scaler(self, inputs: torch.Tensor) -> None:
         self.input_mean.copy_(inputs.mean(0))
         self.input_std.copy_(inputs.std(0).clamp_min(1e-6))
+
+    def set_target_scale(self, obs: torch.Tensor) -> None:
+        """obs (N, obs_dim): the next-state targets' scale, std (population) + 1e-3 as OfflineRL-Kit's
+        ``normalize_obs``; used only when ``cfg.target_scale`` is "obs_std"."""
+        if self.scaled:
+            self.target_scale[:-1].copy_(obs.std(0, unbiased=False) + 1e-3)
 
     def forward(self, inputs: torch.Tensor, members: torch.Tensor | None = None):
         """inputs (B, in) or (E, B, in) raw [s, a] -> mean, logvar (E, B, obs_dim + 1) of [s' - s, r].
@@ -55,6 +68,8 @@ class EnsembleDynamics(nn.Module):
         mean, logvar = x.float().chunk(2, dim=-1)
         logvar = self.max_logvar - F.softplus(self.max_logvar - logvar)
         logvar = self.min_logvar + F.softplus(logvar - self.min_logvar)
+        if self.scaled:
+            mean, logvar = mean * self.target_scale, logvar + 2.0 * self.target_scale.log()
         return mean, logvar
 
 
@@ -94,6 +109,12 @@ class DynamicsModel:
             mean, logvar = self.ensemble(inputs, members)
         return mean.float(), (0.5 * logvar.float()).exp()
 
+    def _estimate(self, name: str, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+        """u in the model's target units (normalised ones when the ensemble scales its targets)."""
+        if self.ensemble.scaled:
+            mean, std = mean / self.ensemble.target_scale, std / self.ensemble.target_scale
+        return estimate(name, mean, std, self.uncertainty_scope)
+
     def _rows_of(self, member: torch.Tensor) -> torch.Tensor:
         """Elite indices (B,) -> their index along the forward's member axis."""
         return self.ensemble.elites[member] if self.uncertainty_scope == "all" else member
@@ -114,7 +135,7 @@ class DynamicsModel:
         out = []
         for s in range(0, len(obs), self.chunk_size):
             mean, std = self._forward(torch.cat([obs[s:s + self.chunk_size], act[s:s + self.chunk_size]], dim=-1))
-            out.append(estimate(estimator, mean, std, self.uncertainty_scope))
+            out.append(self._estimate(estimator, mean, std))
         return torch.cat(out)
 
     @torch.no_grad()
@@ -137,7 +158,7 @@ class DynamicsModel:
             nxt.append(o + sample[:, :-1])
             rew.append(sample[:, -1])
             for name in estimators:
-                unc[name].append(estimate(name, mean, std, self.uncertainty_scope))
+                unc[name].append(self._estimate(name, mean, std))
         next_obs = torch.cat(nxt)
         return ModelStep(next_obs, torch.cat(rew), self.termination(next_obs),
                          {k: torch.cat(v) for k, v in unc.items()})

@@ -56,9 +56,12 @@ def train_step(model: EnsembleDynamics, opt: torch.optim.Optimizer, inputs: torc
 
 @torch.no_grad()
 def holdout_mse(model: EnsembleDynamics, inputs: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-    """(E,) mean squared error of each member's mean on the holdout set."""
+    """(E,) mean squared error of each member's mean on the holdout set (in the model's target units)."""
     mean, _ = model(inputs)
-    return (mean - targets).square().mean(dim=(1, 2))
+    err = mean - targets
+    if model.scaled:
+        err = err / model.target_scale
+    return err.square().mean(dim=(1, 2))
 
 
 def member_indices(train_idx: torch.Tensor, num_members: int, bootstrap: bool,
@@ -88,6 +91,7 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
     train_idx, hold_idx = perm[holdout:], perm[:holdout]
     model = EnsembleDynamics(obs_dim, act_dim, cfg).to(device)
     model.set_input_scaler(inputs[train_idx])
+    model.set_target_scale(inputs[:, :obs_dim])  # the whole dataset's observations, as OfflineRL-Kit's RAMBO
     opt = make_optimizer(model)
     E, bs = cfg.num_members, cfg.batch_size
     hold_in, hold_tg = inputs[hold_idx], targets[hold_idx]

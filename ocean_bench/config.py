@@ -168,6 +168,11 @@ class AgentConfig:
     #: Bellman target without the entropy term
     cql_deterministic_backup: bool = True
     combo_critic_hidden: tuple[int, ...] = (256, 256, 256)
+    #: COMBO's actor (OfflineRL-Kit's run_combo.py: the same [256, 256, 256]); None: ``hidden``
+    combo_actor_hidden: tuple[int, ...] | None = (256, 256, 256)
+    #: the soft maximum's grouping: "per_repeat" (logsumexp over the 3 proposals of each (state,
+    #: repeat), mean over repeats: OfflineRL-Kit's code) or "all" (over all 3R samples: CQL's code)
+    cql_logsumexp: str = "per_repeat"
     #: CQL-Lagrange: tune the weight's multiplier so that beta * gap approaches ``cql_target_gap``
     cql_lagrange: bool = False
     cql_target_gap: float = 10.0
@@ -199,6 +204,7 @@ class AgentConfig:
         check_precision("agent precision", self.precision)
         check_choice("actor_lr_schedule", self.actor_lr_schedule, LR_SCHEDULES, none_ok=True)
         check_choice("bc_objective", self.bc_objective, ("mse", "nll"))
+        check_choice("cql_logsumexp", self.cql_logsumexp, ("per_repeat", "all"))
         check_choice("update_order", self.update_order, ("critic_first", "actor_first"), none_ok=True)
 
 

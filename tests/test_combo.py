@@ -59,17 +59,22 @@ def _batch(n=8):
             "terminals": torch.zeros(n)}
 
 
+@pytest.mark.parametrize("grouping", ["per_repeat", "all"])
 @pytest.mark.parametrize("T", [1.0, 2.0])
-def test_soft_max_q_is_importance_corrected_logsumexp(T):
+def test_soft_max_q_is_importance_corrected_logsumexp(T, grouping):
     """With Q = sum(s) + c_j and log pi = L, the 3R corrected values of a state are R times
     Q - L (from pi(.|s)), R times Q - L (from pi(.|s')) and R times Q + A log 2 (uniform):
-    T * logsumexp = Q + T * log(2R exp(-L/T) + R exp(A log 2 / T))."""
-    agent = _agent(cql_temperature=T)
+    over all of them ("all", CQL's code) T * logsumexp = Q + T * log(2R exp(-L/T) + R exp(A log 2 / T));
+    per (state, repeat) over the 3 proposals, then the mean over repeats ("per_repeat",
+    OfflineRL-Kit's code and the default): Q + T * log(2 exp(-L/T) + exp(A log 2 / T))."""
+    agent = _agent(cql_temperature=T, cql_logsumexp=grouping)
+    assert AgentConfig().cql_logsumexp == "per_repeat"
     L, R = -1.0, agent.cfg.num_repeat_actions
     agent.actor, agent.critic = ConstLogProbActor(ACT, L), StateSumCritic()
     b = _batch()
     got = agent.soft_max_q(b["observations"], b["next_observations"])
-    k = T * math.log(2 * R * math.exp(-L / T) + R * math.exp(ACT * math.log(2) / T))
+    r = R if grouping == "all" else 1
+    k = T * math.log(2 * r * math.exp(-L / T) + r * math.exp(ACT * math.log(2) / T))
     want = b["observations"].sum(-1) + torch.tensor([1.0, 3.0])[:, None] + k
     torch.testing.assert_close(got, want)
 
@@ -86,7 +91,7 @@ def test_critic_loss_is_td_plus_weighted_gap(rho):
     assert n_real == 4
     loss, info = agent.critic_loss(b)
     s_sum = b["observations"].sum(-1)
-    k = math.log(2 * R * math.exp(-L) + R * 2.0 ** ACT)
+    k = math.log(2 * math.exp(-L) + 2.0 ** ACT)  # the default per-repeat grouping
     rho_rows = s_sum if rho == "mix" else s_sum[n_real:]
     gap = rho_rows.mean() + k - s_sum[:n_real].mean()
     target = b["rewards"] + agent.cfg.gamma * (b["next_observations"].sum(-1) + 1.0)

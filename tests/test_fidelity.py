@@ -354,3 +354,11 @@ def test_rambo_model_learns_in_units_of_the_observations_std():
     u_scaled = DynamicsModel(scaled, termination_fn("halfcheetah")).uncertainty(o, a, "max_aleatoric")
     u_plain = DynamicsModel(plain, termination_fn("halfcheetah")).uncertainty(o, a, "max_aleatoric")
     assert torch.allclose(u_scaled, u_plain, rtol=1e-5)
+
+
+def test_combo_actor_has_offlinerl_kits_three_layers():
+    combo = COMBO(AgentConfig(algo="combo", combo_critic_hidden=(8,)), OBS, ACT, 1.0, 0.5)
+    widths = [m.out_features for m in combo.actor.trunk if isinstance(m, torch.nn.Linear)]
+    assert widths == [256, 256, 256]
+    mopo = MOPO(AgentConfig(), OBS, ACT, penalty_coef=1.0)
+    assert [m.out_features for m in mopo.actor.trunk if isinstance(m, torch.nn.Linear)] == [256, 256]

@@ -17,16 +17,16 @@ of the action under its proposal,
     pi(.|s'):  Q(s, a) - log pi(a|s')        (actions of the next state, valued at s)
     U[-1, 1]:  Q(s, a) - log 2^-A
 
-and T * logsumexp over the 3R corrected values. The policy and temperature updates are SAC's.
+and T * logsumexp over the corrected values: by default (``cql_logsumexp`` "per_repeat", as
+OfflineRL-Kit's code) over the 3 proposals of each (state, repeat) pair, then the mean over the R
+repeats; "all": over all 3R samples of a state, as CQL's reference code. The policy and temperature
+updates are SAC's (actor first, then alpha, then the critics, alpha unclamped, as OfflineRL-Kit's).
 With ``cql_lagrange`` the weight becomes alpha' * beta with alpha' >= 0 tuned by dual gradient
 ascent so that beta * gap approaches ``cql_target_gap`` (CQL-Lagrange).
 
-Settings are OfflineRL-Kit's run_combo.py defaults: R = 10, T = 1, real ratio 0.5, critics of
-[256, 256, 256], beta and the rollout length per task (``offlinerl_kit_hparams.csv``).
-Two points where this differs from OfflineRL-Kit's code, both on purpose: its logsumexp runs over
-the 3 proposals of each (state, repeat) pair (a ``reshape`` whose result is discarded), here it runs
-over all 3R samples of a state as CQL's reference code does; and its actor uses the critics' widths
-(hidden [256, 256, 256]), here the actor keeps ``AgentConfig.hidden``.
+Settings are OfflineRL-Kit's run_combo.py defaults: R = 10, T = 1, real ratio 0.5, actor and critics
+of [256, 256, 256] (``combo_actor_hidden``, ``combo_critic_hidden``), beta and the rollout length per
+task (``offlinerl_kit_hparams.csv``).
 """
 
 from __future__ import annotations
@@ -50,7 +50,8 @@ class COMBO(SAC):
 
     def __init__(self, cfg: AgentConfig, obs_dim: int, act_dim: int, cql_weight: float, real_ratio: float,
                  device: str = "cpu") -> None:
-        super().__init__(cfg, obs_dim, act_dim, device, critic_hidden=cfg.combo_critic_hidden)
+        super().__init__(cfg, obs_dim, act_dim, device, critic_hidden=cfg.combo_critic_hidden,
+                         actor_hidden=cfg.combo_actor_hidden)
         if cfg.cql_rho not in RHO:
             raise OceanBenchError(f"unknown cql_rho {cfg.cql_rho!r}; valid: {', '.join(RHO)}")
         if not 0.0 < real_ratio <= 1.0:
@@ -71,7 +72,8 @@ class COMBO(SAC):
     # -- the conservative term ---------------------------------------------------------------
     def soft_max_q(self, obs: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
         """(N, obs_dim), (N, obs_dim) -> (2, N): T * log sum_a exp(Q_j(s, a) / T) for both critics,
-        estimated from R actions of each proposal with CQL(H)'s importance correction."""
+        estimated from R actions of each proposal with CQL(H)'s importance correction (grouped as
+        ``cfg.cql_logsumexp`` says)."""
         R, T = self.cfg.num_repeat_actions, self.cfg.cql_temperature
         N = len(obs)
         s = obs.repeat_interleave(R, dim=0)  # (N * R, obs_dim), row n * R + k is state n
@@ -82,6 +84,8 @@ class COMBO(SAC):
             log_unif = torch.full_like(logp_pi, -self.act_dim * math.log(2.0))
             log_density = torch.stack([logp_pi, logp_next, log_unif]).view(3, N, R)
         q = self.critic(s.repeat(3, 1), torch.cat([a_pi, a_next, a_unif])).view(2, 3, N, R)
+        if self.cfg.cql_logsumexp == "per_repeat":
+            return (T * torch.logsumexp((q - log_density) / T, dim=1)).mean(dim=2)
         return T * torch.logsumexp((q - log_density) / T, dim=(1, 3))
 
     def cql_multiplier(self) -> torch.Tensor:

@@ -59,12 +59,12 @@ class SAC:
     penalty_estimator = "max_aleatoric"
 
     def __init__(self, cfg: AgentConfig, obs_dim: int, act_dim: int, device: str = "cpu",
-                 critic_hidden: tuple[int, ...] | None = None) -> None:
+                 critic_hidden: tuple[int, ...] | None = None, actor_hidden: tuple[int, ...] | None = None) -> None:
         cfg = resolve_agent(cfg)
         self.cfg = cfg
         self.device = device
         bf16 = cfg.precision == "bf16"
-        self.actor = TanhGaussianActor(obs_dim, act_dim, cfg.hidden, hidden_bf16=bf16).to(device)
+        self.actor = TanhGaussianActor(obs_dim, act_dim, actor_hidden or cfg.hidden, hidden_bf16=bf16).to(device)
         self.critic = TwinCritic(obs_dim, act_dim, critic_hidden or cfg.hidden, hidden_bf16=bf16).to(device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.zeros((), device=device, requires_grad=True)

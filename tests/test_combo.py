@@ -84,7 +84,7 @@ def test_critic_loss_is_td_plus_weighted_gap(rho):
     """gap_j = E_rho[sum(s)] + k - E_real[sum(s)] (c_j cancels); the loss adds beta * (gap_1 + gap_2)
     to the TD error, whose target uses min_j Q'_j and no entropy term (deterministic backup)."""
     agent = _agent(cql_rho=rho)
-    L, R, beta = -1.0, agent.cfg.num_repeat_actions, agent.cql_weight
+    L, beta = -1.0, agent.cql_weight
     agent.actor, agent.critic, agent.critic_target = ConstLogProbActor(ACT, L), StateSumCritic(), StateSumCritic()
     b = _batch()
     n_real = agent.n_real(8)

@@ -22,20 +22,21 @@ ALGO_DEFAULTS: dict[str, dict] = {
     # (None: -|A|); run_mopo.py and run_combo.py 1e-4 and -|A|.
     "mopo": {"real_ratio": 0.05, "rollout_freq": 1000, "actor_lr_schedule": "cosine", "alpha_clamp": True,
              "model_retain_rollouts": 5, "alpha_lr": 1e-4, "target_entropy": None,
-             "update_order": "critic_first"},
+             "update_order": "critic_first", "squash_eps": 1e-6},
     "combo": {"real_ratio": 0.5, "rollout_freq": 1000, "actor_lr_schedule": "cosine", "alpha_clamp": False,
               "model_retain_rollouts": 5, "alpha_lr": 1e-4, "target_entropy": None,
-              "update_order": "actor_first"},
+              "update_order": "actor_first", "squash_eps": 1e-6},
     "rambo": {"real_ratio": 0.5, "rollout_freq": 250, "actor_lr_schedule": "constant", "alpha_clamp": True,
               "model_retain_rollouts": 20, "alpha_lr": 3e-4, "target_entropy": -3.0,
-              "update_order": "critic_first"},
+              "update_order": "critic_first", "squash_eps": 1e-6},
 }
 #: plain SAC outside the model-based loop (the online behaviour-policy training): no schedule, no clamp
 SAC_DEFAULTS: dict = {"actor_lr_schedule": "constant", "alpha_clamp": False, "model_retain_rollouts": 5,
-                      "alpha_lr": 1e-4, "target_entropy": None, "update_order": "actor_first"}
+                      "alpha_lr": 1e-4, "target_entropy": None, "update_order": "actor_first",
+                      "squash_eps": 0.0}
 #: AgentConfig fields whose None means "the algorithm's default"
 AGENT_RESOLVED = ("real_ratio", "rollout_freq", "actor_lr_schedule", "alpha_clamp", "model_retain_rollouts",
-                  "alpha_lr", "target_entropy", "update_order")
+                  "alpha_lr", "target_entropy", "update_order", "squash_eps")
 #: per-algorithm dynamics training (OfflineRL-Kit): run_rambo.py trains its own model with lr 3e-4,
 #: holdout ratio 0.1, log-variance bound coefficient 0.001 and patience 10, on observations it has
 #: normalised (so the model's targets s' - s are in units of the observations' std); MOPO and COMBO share the
@@ -110,6 +111,9 @@ class DynamicsConfig:
     #: std + 1e-3, as OfflineRL-Kit's RAMBO trains on normalised observations: the log-variance bounds,
     #: holdout MSE and the uncertainty estimators then work in those units); None: the algorithm's default
     target_scale: str | None = None
+    #: initial weights: "trunc_normal" (std 1 / (2 sqrt(fan_in)), zero bias: OfflineRL-Kit's) or
+    #: "uniform" (+-1 / sqrt(fan_in) for weights and bias, as nn.Linear)
+    init: str = "trunc_normal"
     #: one model per task shared by all seeds and variants (the paper's protocol)
     share_across_seeds: bool = True
     #: matmuls of training in fp32, or in bf16 (opt-in, faster: autocast; loss, gradients'
@@ -119,6 +123,7 @@ class DynamicsConfig:
     def __post_init__(self) -> None:
         check_precision("dynamics precision", self.precision)
         check_choice("target_scale", self.target_scale, ("none", "obs_std"), none_ok=True)
+        check_choice("dynamics init", self.init, ("trunc_normal", "uniform"))
 
 
 @dataclass(frozen=True)
@@ -136,6 +141,9 @@ class AgentConfig:
     #: None: the algorithm's default (``ALGO_DEFAULTS``: cosine for MOPO and COMBO, constant for RAMBO)
     actor_lr_schedule: str | None = None
     critic_lr: float = 3e-4
+    #: the tanh correction of the actor's log-density: log(1 - a^2 + squash_eps); 0: the exact form;
+    #: None: the algorithm's default (OfflineRL-Kit's 1e-6; plain SAC: exact)
+    squash_eps: float | None = None
     #: None: the algorithm's default (``ALGO_DEFAULTS``)
     alpha_lr: float | None = None
     #: clamp alpha = exp(log alpha) to [0, 1] where it is used; None: the algorithm's default
@@ -230,6 +238,12 @@ class RolloutConfig:
     #: each action (the paper's pi^e = pi + noise); "mean": the policy's deterministic action
     noise_centre: str = "sample"
     lam: float = 1.0
+    #: when a model trajectory ends: "offlinerl_kit" (its termination functions: the env's rules plus
+    #: a (-100, 100) bound on the state) or "env" (the Gymnasium env's own rules, see ocean_bench/envs.py)
+    model_termination: str = "offlinerl_kit"
+    #: u_max is computed once, from the trained model (Algorithm 1, line 3); True: again after every
+    #: change of the model (RAMBO's adversarial updates)
+    refresh_u_max: bool = False
     #: precision of the ensemble forward in rollouts and u_max: "fp32", or "bf16" (opt-in: ~3x faster
     #: on CPUs with AMX, changes numerics; see README "Speed")
     model_precision: str = "fp32"
@@ -248,6 +262,7 @@ class RolloutConfig:
         check_precision("model_precision", self.model_precision)
         check_choice("uncertainty_scope", self.uncertainty_scope, UNCERTAINTY_SCOPES)
         check_choice("noise_centre", self.noise_centre, NOISE_CENTRES)
+        check_choice("model_termination", self.model_termination, ("offlinerl_kit", "env"))
         from ocean_bench.dynamics.uncertainty import get_estimator
 
         get_estimator(self.estimator)

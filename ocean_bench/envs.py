@@ -165,5 +165,33 @@ TERMINATION_FNS: dict[str, TerminationFn] = {
 }
 
 
-def termination_fn(env: str) -> TerminationFn:
-    return TERMINATION_FNS[env]
+def _within_100(next_obs: torch.Tensor) -> torch.Tensor:
+    return ((next_obs > -100.0) & (next_obs < 100.0)).all(dim=1)
+
+
+def offlinerl_kit_terminated(env: str) -> TerminationFn:
+    """OfflineRL-Kit's termination functions (``utils/termination_fns.py``), which model rollouts use
+    by default: the env's rules plus every dimension inside (-100, 100) for Walker2d and HalfCheetah;
+    for Hopper finite values, z > 0.7, |angle| < 0.2 and obs[1:] < 100 (its check has no lower bound)."""
+    def hopper(next_obs: torch.Tensor) -> torch.Tensor:
+        z, angle = next_obs[:, 0], next_obs[:, 1]
+        healthy = (torch.isfinite(next_obs).all(dim=1) & (next_obs[:, 1:] < 100.0).all(dim=1)
+                   & (z > 0.7) & (angle.abs() < 0.2))
+        return ~healthy
+
+    def walker2d(next_obs: torch.Tensor) -> torch.Tensor:
+        return walker2d_terminated(next_obs) | ~_within_100(next_obs)
+
+    def halfcheetah(next_obs: torch.Tensor) -> torch.Tensor:
+        return ~_within_100(next_obs)
+
+    return {"hopper": hopper, "walker2d": walker2d, "halfcheetah": halfcheetah}[env]
+
+
+#: termination rules of model rollouts: OfflineRL-Kit's, or the Gymnasium envs' own
+TERMINATION_RULES = ("offlinerl_kit", "env")
+
+
+def termination_fn(env: str, rule: str = "env") -> TerminationFn:
+    """The termination function of ``env`` under ``rule`` (:data:`TERMINATION_RULES`)."""
+    return offlinerl_kit_terminated(env) if rule == "offlinerl_kit" else TERMINATION_FNS[env]

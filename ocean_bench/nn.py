@@ -67,11 +67,15 @@ LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 class TanhGaussianActor(nn.Module):
     """SAC's policy: an MLP trunk and a head giving the mean and log-std of a Gaussian squashed by
-    tanh. ``hidden_bf16``: the trunk's matmuls in bf16, the head in fp32."""
+    tanh. ``hidden_bf16``: the trunk's matmuls in bf16, the head in fp32. ``squash_eps``: the tanh
+    correction of the log-density is log(1 - tanh(u)^2 + squash_eps) (OfflineRL-Kit: 1e-6), or with
+    0 the exact 2 (log 2 - u - softplus(-2u))."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], hidden_bf16: bool = False) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], hidden_bf16: bool = False,
+                 squash_eps: float = 0.0) -> None:
         super().__init__()
         self.hidden_bf16 = hidden_bf16
+        self.squash_eps = squash_eps
         layers, d = [], obs_dim
         for h in hidden:
             layers += [nn.Linear(d, h), nn.ReLU()]
@@ -84,14 +88,20 @@ class TanhGaussianActor(nn.Module):
         mu, log_std = self.head(bf16_matmuls(self.trunk, obs, self.hidden_bf16)).chunk(2, dim=-1)
         return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
-    def forward(self, obs: torch.Tensor, generator: torch.Generator | None = None):
-        """obs (B, obs_dim) -> sampled action (B, A), its log-prob (B,), deterministic action (B, A)."""
+    def forward(self, obs: torch.Tensor, generator: torch.Generator | None = None, deterministic: bool = False):
+        """obs (B, obs_dim) -> sampled action (B, A), its log-prob (B,), deterministic action (B, A).
+        ``deterministic``: only the last is computed (no random draw); the first two are None."""
         mu, log_std = self.gaussian(obs)
+        if deterministic:
+            return None, None, torch.tanh(mu)
         std = log_std.exp()
         eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
         pre = mu + std * eps
         action = torch.tanh(pre)
-        # log N(pre; mu, std) - sum log(1 - tanh(pre)^2), the latter in a stable form
+        # log N(pre; mu, std) - sum log(1 - tanh(pre)^2)
         log_prob = (-0.5 * eps.square() - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        log_prob = log_prob - (2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1)
+        if self.squash_eps > 0:
+            log_prob = log_prob - torch.log(1 - action.square() + self.squash_eps).sum(-1)
+        else:
+            log_prob = log_prob - (2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1)
         return action, log_prob, torch.tanh(mu)

@@ -124,12 +124,12 @@ def run(spec: RunSpec, results_root: Path, progress: Callable[[str, int, int], N
 
 
 def _save_checkpoint(path: Path, step: int, rows: list[dict], elapsed: float, agent, model, fake: ReplayBuffer,
-                     gen: torch.Generator, timing: dict) -> None:
+                     gen: torch.Generator, timing: dict, u_max: float | None) -> None:
     """Everything needed to continue bit-for-bit: tensors and plain values only (weights_only loads)."""
     blob = {"step": step, "rows": json.dumps(rows), "elapsed": elapsed, "timing": json.dumps(timing),
             "agent": agent.state_dict(), "ensemble": model.ensemble.state_dict(),
             "fake": {"data": fake.data, "size": fake.size, "ptr": fake.ptr},
-            "torch_rng": torch.get_rng_state(), "gen_rng": gen.get_state()}
+            "torch_rng": torch.get_rng_state(), "gen_rng": gen.get_state(), "u_max": json.dumps(u_max)}
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     torch.save(blob, tmp)
@@ -165,7 +165,8 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     ensemble, dyn_record = get_ensemble(
         ds, resolve_dynamics(spec.dynamics, spec.agent.algo), model_seed, task.obs_dim, task.act_dim, dev,
         progress=lambda epoch, mse: report("dynamics", epoch, spec.dynamics.max_epochs or 0))
-    model = DynamicsModel(ensemble, termination_fn(task.env), precision=spec.rollout.model_precision,
+    model = DynamicsModel(ensemble, termination_fn(task.env, spec.rollout.model_termination),
+                          precision=spec.rollout.model_precision,
                           uncertainty_scope=spec.rollout.uncertainty_scope)
     torch.manual_seed(spec.seed)  # the run's RNG does not depend on whether the model was cached
 
@@ -193,8 +194,12 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
         gen.set_state(state["gen_rng"])
     else:
         agent.pretrain(real, gen)
-    # u_max from the model as it is now (restored from the checkpoint for RAMBO); uses no RNG
-    strategy.prepare(model, real.data["observations"], real.data["actions"])
+    # u_max (Algorithm 1, line 3): from the trained model, once; a resumed run keeps the value it had
+    # (the checkpoint's model may since have been changed by RAMBO's adversarial updates). Uses no RNG.
+    if state is not None and "u_max" in state:
+        strategy.u_max = json.loads(state["u_max"])
+    else:
+        strategy.prepare(model, real.data["observations"], real.data["actions"])
     resumed_from = first_step - 1
 
     loss_sum: dict[str, torch.Tensor] = {}
@@ -216,8 +221,8 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
         batch = {k: torch.cat([rb[k], fb[k]]) for k in rb}
         agent.set_step(step, spec.total_steps)
         losses = agent.update(batch)
-        if agent.update_model(step, model, real, gen):
-            # the model changed (RAMBO): OCEAN's u_max must come from the current model
+        if agent.update_model(step, model, real, gen) and spec.rollout.refresh_u_max:
+            # the model changed (RAMBO) and the run asks for u_max under the current model
             strategy.prepare(model, real.data["observations"], real.data["actions"])
         for k in (*LOSS_KEYS, *EXTRA_LOSS_KEYS):
             if k in losses:
@@ -250,7 +255,7 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
             loss_sum = {}
             loss_n, refills = 0, []
             if ckpt_path is not None and not final and step % ckpt_every == 0:
-                _save_checkpoint(ckpt_path, step, rows, elapsed, agent, model, fake, gen, timing)
+                _save_checkpoint(ckpt_path, step, rows, elapsed, agent, model, fake, gen, timing, strategy.u_max)
         report("train", step, spec.total_steps)
     envs.close()
     timing.update(setup_s=t_setup, total_s=elapsed_before + time.perf_counter() - t0)

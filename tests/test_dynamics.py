@@ -75,8 +75,8 @@ def test_model_step_uses_the_requested_member():
     ens = EnsembleDynamics(11, 3, SMALL)
     ens.elites.copy_(torch.tensor([1, 3]))
     with torch.no_grad():
-        ens.max_logvar.fill_(-20.0)  # (nearly) deterministic samples
-        ens.min_logvar.fill_(-25.0)
+        ens.max_logvar.fill_(-30.0)  # (nearly) deterministic samples
+        ens.min_logvar.fill_(-40.0)
     model = DynamicsModel(ens, termination_fn("hopper"), chunk_size=4)
     obs, act = torch.randn(9, 11), torch.rand(9, 3)
     member = torch.tensor([0, 1, 1, 0, 0, 1, 0, 1, 1])

@@ -362,3 +362,62 @@ def test_combo_actor_has_offlinerl_kits_three_layers():
     assert widths == [256, 256, 256]
     mopo = MOPO(AgentConfig(), OBS, ACT, penalty_coef=1.0)
     assert [m.out_features for m in mopo.actor.trunk if isinstance(m, torch.nn.Linear)] == [256, 256]
+
+
+def test_model_termination_is_offlinerl_kits_by_default():
+    from ocean_bench.envs import termination_fn
+
+    assert RolloutConfig().model_termination == "offlinerl_kit"
+    ok = {"hopper": [1.2, 0.0] + [0.0] * 9, "walker2d": [1.2, 0.0] + [0.0] * 15, "halfcheetah": [0.0] * 17}
+    for env, row in ok.items():
+        kit, gym_rule = termination_fn(env, "offlinerl_kit"), termination_fn(env, "env")
+        healthy = torch.tensor([row])
+        assert not kit(healthy).item() and not gym_rule(healthy).item()
+        far = healthy.clone()
+        far[0, -1] = 150.0                                   # a diverged model state
+        assert kit(far).item() and gym_rule(far).item() == (env == "hopper")
+        low = healthy.clone()
+        low[0, -1] = -150.0
+        # OfflineRL-Kit's hopper check bounds obs[1:] from above only; walker2d and halfcheetah both ways
+        assert kit(low).item() == (env != "hopper") and gym_rule(low).item() == (env == "hopper")
+        nan = healthy.clone()
+        nan[0, -1] = float("nan")
+        assert kit(nan).item()
+
+
+def test_dynamics_init_is_offlinerl_kits_truncated_normal():
+    torch.manual_seed(0)
+    ens = EnsembleDynamics(OBS, ACT, DynamicsConfig())
+    first = ens.net.layers[0]
+    assert float(first.bias.abs().max()) == 0.0
+    assert float(first.weight.std()) == pytest.approx(1 / (2 * math.sqrt(OBS + ACT)), rel=0.05)
+    uniform = EnsembleDynamics(OBS, ACT, DynamicsConfig(init="uniform"))
+    assert float(uniform.net.layers[0].bias.abs().max()) > 0.0
+
+
+def test_deterministic_action_draws_no_random_numbers():
+    agent = SAC(AgentConfig(hidden=(8,)), OBS, ACT)
+    torch.manual_seed(5)
+    agent.act(torch.randn(3, OBS), deterministic=True)
+    after_act = torch.rand(1)
+    torch.manual_seed(5)
+    torch.randn(3, OBS)
+    assert torch.equal(torch.rand(1), after_act)
+
+
+def test_squash_correction_is_offlinerl_kits():
+    from ocean_bench.nn import TanhGaussianActor
+
+    torch.manual_seed(0)
+    exact = TanhGaussianActor(OBS, ACT, (8,))
+    kit = TanhGaussianActor(OBS, ACT, (8,), squash_eps=1e-6)
+    kit.load_state_dict(exact.state_dict())
+    obs = torch.randn(64, OBS)
+    a1, lp_exact, _ = exact(obs, torch.Generator().manual_seed(1))
+    a2, lp_kit, _ = kit(obs, torch.Generator().manual_seed(1))
+    mu, log_std = exact.gaussian(obs)
+    pre = torch.atanh(a2.clamp(-1 + 1e-7, 1 - 1e-7))
+    gauss = torch.distributions.Normal(mu, log_std.exp()).log_prob(pre).sum(-1)
+    assert torch.equal(a1, a2)
+    assert torch.allclose(lp_kit, gauss - torch.log(1 - a2.square() + 1e-6).sum(-1), atol=1e-3)
+    assert SAC(AgentConfig(), OBS, ACT).actor.squash_eps == 1e-6

@@ -138,7 +138,7 @@ def test_agent_precision_is_validated_and_fp32_stays_out_of_the_hash():
     # the default spec's hash since the fidelity defaults (issue 17: lr schedule, all-member
     # uncertainty, bootstrap, noise centre, tail evaluations, ...) changed what a default run does;
     # fp32 stays out of it (``HASHED_IF_CHANGED``), so a change here means run ids moved
-    assert spec.config_hash == "d5533f175872"
+    assert spec.config_hash == "0ef0569897c1"
     d = spec.to_dict()
     assert d["agent"]["precision"] == "fp32"
     bf16 = dataclasses.replace(spec, agent=AgentConfig(precision="bf16"))

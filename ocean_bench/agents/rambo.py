@@ -30,10 +30,10 @@ refills, real ratio 0.5, adversarial updates of 1000 steps of batch 256 every 10
 50 BC epochs of batch 256 at lr 1e-4, alpha lr 3e-4 and target entropy -3, adv_weight per task; its
 own dynamics model: lr 3e-4, holdout 0.1, log-variance bound coefficient 0.001, patience 10, see
 ``config.ALGO_DYNAMICS_DEFAULTS``, with its next-state targets in units of the observations' std, as
-OfflineRL-Kit's model on normalised observations: ``DynamicsConfig.target_scale``). Differences from
-its code, on purpose: the mixture density is the joint one over the target's dimensions
-(OfflineRL-Kit mixes each dimension separately and sums the logs); BC batches are shuffled every
-epoch (its loop draws a permutation it then does not use).
+OfflineRL-Kit's model on normalised observations: ``DynamicsConfig.target_scale``). The mixture
+density is the joint one over the target's dimensions, as in OfflineRL-Kit's later rambo.py (its
+earlier copies mix each dimension separately and sum the logs). One difference from its code, on
+purpose: BC batches are shuffled every epoch (its loop draws a permutation it then does not use).
 """
 
 from __future__ import annotations
@@ -79,8 +79,8 @@ class NormalizedInput(nn.Module):
         self.net = net
         self.normalizer = normalizer
 
-    def forward(self, obs: torch.Tensor, *rest):
-        return self.net(self.normalizer(obs), *rest)
+    def forward(self, obs: torch.Tensor, *rest, **kwargs):
+        return self.net(self.normalizer(obs), *rest, **kwargs)
 
 
 def actor_log_prob(actor: TanhGaussianActor, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -235,9 +235,7 @@ class RAMBO(SAC):
         if self.cfg.adv_update_freq <= 0 or step % self.cfg.adv_update_freq:
             return False
         self.adversarial_update(model, real, generator)
-        # True: the dynamics changed, so the loop re-runs strategy.prepare and OCEAN's u_max (the max
-        # uncertainty over the dataset's (s, a)) is taken under the current adversarial model
-        return True
+        return True  # the dynamics changed (the loop recomputes OCEAN's u_max only if the run asks)
 
     # -- checkpoints ---------------------------------------------------------------------------
     def state_dict(self) -> dict:

@@ -6,7 +6,7 @@ with target entropy -|A| (or ``cfg.target_entropy``). As OfflineRL-Kit's SACPoli
 the critics, then the actor, then the temperature (``cfg.update_order``), alpha is clamped to [0, 1]
 where it is used (``cfg.alpha_clamp``: MOPO and RAMBO, not COMBO), and MOPO's and COMBO's actor lr
 follows a cosine schedule over the run (``cfg.actor_lr_schedule``, see :func:`cosine_lr`). The
-log-density of the tanh squashing is the exact one (OfflineRL-Kit adds 1e-6 inside its log(1 - tanh^2)).
+log-density's tanh correction is OfflineRL-Kit's log(1 - a^2 + 1e-6) (``cfg.squash_eps``; 0: exact).
 """
 
 from __future__ import annotations
@@ -64,7 +64,8 @@ class SAC:
         self.cfg = cfg
         self.device = device
         bf16 = cfg.precision == "bf16"
-        self.actor = TanhGaussianActor(obs_dim, act_dim, actor_hidden or cfg.hidden, hidden_bf16=bf16).to(device)
+        self.actor = TanhGaussianActor(obs_dim, act_dim, actor_hidden or cfg.hidden, hidden_bf16=bf16,
+                                       squash_eps=cfg.squash_eps).to(device)
         self.critic = TwinCritic(obs_dim, act_dim, critic_hidden or cfg.hidden, hidden_bf16=bf16).to(device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.zeros((), device=device, requires_grad=True)
@@ -91,8 +92,11 @@ class SAC:
     # -- acting --------------------------------------------------------------------------------
     @torch.no_grad()
     def act(self, obs: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
-        sample, _, mean = self.actor(obs)
-        return mean if deterministic else sample
+        """(B, obs_dim) -> (B, A); the deterministic action draws no random numbers, so evaluations
+        leave the training run's random stream alone."""
+        if deterministic:
+            return self.actor(obs, deterministic=True)[2]
+        return self.actor(obs)[0]
 
     @torch.no_grad()
     def rollout_policy(self, obs: torch.Tensor, generator: torch.Generator | None = None):

@@ -33,6 +33,11 @@ class EnsembleDynamics(nn.Module):
         self.cfg = resolve_dynamics(cfg)  # None fields: MOPO's (the loop passes its algorithm's, resolved)
         out_dim = obs_dim + 1
         self.net = EnsembleMLP(cfg.num_members, obs_dim + act_dim, 2 * out_dim, cfg.hidden, nn.SiLU)
+        if self.cfg.init == "trunc_normal":  # OfflineRL-Kit's EnsembleLinear: N(0, 1/(2 sqrt(in)))^2, zero bias
+            with torch.no_grad():
+                for layer in self.net.layers:
+                    nn.init.trunc_normal_(layer.weight, std=1.0 / (2.0 * layer.weight.shape[1] ** 0.5))
+                    layer.bias.zero_()
         self.max_logvar = nn.Parameter(torch.full((1, 1, out_dim), 0.5))
         self.min_logvar = nn.Parameter(torch.full((1, 1, out_dim), -10.0))
         self.register_buffer("input_mean", torch.zeros(obs_dim + act_dim))

@@ -95,7 +95,7 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
     opt = make_optimizer(model)
     E, bs = cfg.num_members, cfg.batch_size
     hold_in, hold_tg = inputs[hold_idx], targets[hold_idx]
-    best = holdout_mse(model, hold_in, hold_tg)
+    best = torch.full((E,), 1e10, device=device)  # as OfflineRL-Kit: the first epoch always counts as an improvement
     best_state = {k: v.clone() for k, v in model.state_dict().items()}
     epochs_since, epoch, steps = 0, 0, 0
     n_train = len(train_idx)

@@ -1,6 +1,7 @@
 """RAMBO: observation normaliser, BC pretraining, the densities, the adversarial update lowering the
 model's value of the policy, the update schedule, and end-to-end runs with MBPO and OCEAN rollouts."""
 
+import dataclasses
 import math
 
 import pandas as pd
@@ -243,3 +244,16 @@ def test_bf16_agent_log_prob_and_adversarial_step():
     agent.pretrain(buf, torch.Generator().manual_seed(0))
     info = agent.adversarial_update(_toy_model(), buf, torch.Generator().manual_seed(1))
     assert all(math.isfinite(v) for v in info.values()), info
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("refresh", [False, True])
+def test_u_max_is_computed_once_unless_asked(tmp_path, refresh):
+    """Algorithm 1 computes u_max once after model training; RAMBO's adversarial updates change the
+    model, and only ``refresh_u_max`` takes u_max again under the changed model."""
+    spec = _rambo_spec("ocean")
+    spec = RunSpec(**{**spec.__dict__, "rollout": dataclasses.replace(spec.rollout, refresh_u_max=refresh)})
+    df = run(spec, tmp_path)
+    assert len(df) == 2  # rows at steps 100 and 200; adversarial updates at 100 and 200
+    first, second = df["rollout_u_max"]
+    assert (first != second) == refresh

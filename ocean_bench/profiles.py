@@ -17,24 +17,30 @@ PROFILES: dict[str, dict[str, dict]] = {
                       "eval_every": 10_000, "eval_episodes": 10, "final_eval_episodes": 100,
                       "tail_evals": 10, "tail_eval_every": 1_000, "checkpoint_every": 50_000},
               "data": {}, "dynamics": {}, "agent": {}},
+    # The scaled-down profiles keep the actor's lr constant: they are the first steps of the paper's
+    # run, whose cosine schedule (over 2M / 1M steps) is still within 0.2% of its initial lr after
+    # 50k steps; annealing over a 20-epoch run instead would take the lr to ~0 within it.
     # a laptop-sized run that still learns something: ~minutes to an hour
     "mini": {"run": {"total_steps": 50_000, "eval_every": 5_000, "eval_episodes": 5, "final_eval_episodes": 10},
              "data": {"size": 200_000}, "dynamics": {"max_epochs": 30},
-             "agent": {"rollout_batch_size": 10_000, "bc_epochs": 10, "adv_steps": 250}},
+             "agent": {"rollout_batch_size": 10_000, "bc_epochs": 10, "adv_steps": 250,
+                       "actor_lr_schedule": "constant"}},
     # plumbing check: everything runs end to end in well under two minutes
     "smoke": {"run": {"total_steps": 2_000, "eval_every": 1_000, "eval_episodes": 2, "final_eval_episodes": 3},
               "data": {"size": 20_000}, "dynamics": {"max_epochs": 5},
-              "agent": {"rollout_batch_size": 2_000, "rollout_freq": 500, "bc_epochs": 2, "adv_steps": 50}},
+              "agent": {"rollout_batch_size": 2_000, "rollout_freq": 500, "bc_epochs": 2, "adv_steps": 50,
+                        "actor_lr_schedule": "constant"}},
     # the CI regression suite (suites/ci.toml, `.ci/run`): the smallest scale at which MOPO learns
     # something on halfcheetah-random (normalized ~2 at 15k steps, 9-16 at 20k), so that an algorithmic
     # break moves the score by more than the seeds' spread; 3.5 (mbpo) to 5.5 (OCEAN) minutes per run on one core
     "ci": {"run": {"total_steps": 20_000, "eval_every": 5_000, "eval_episodes": 2, "final_eval_episodes": 5},
            "data": {"size": 50_000}, "dynamics": {"max_epochs": 20},
-           "agent": {"rollout_batch_size": 5_000, "bc_epochs": 5, "adv_steps": 50}},
+           "agent": {"rollout_batch_size": 5_000, "bc_epochs": 5, "adv_steps": 50, "actor_lr_schedule": "constant"}},
     # the test suite's runs (scheduler, store, regress plumbing): seconds per run, nothing is learned
     "test": {"run": {"total_steps": 1_000, "eval_every": 500, "eval_episodes": 2, "final_eval_episodes": 5},
              "data": {"size": 10_000}, "dynamics": {"max_epochs": 3},
-             "agent": {"rollout_batch_size": 1_000, "rollout_freq": 250, "bc_epochs": 1, "adv_steps": 20}},
+             "agent": {"rollout_batch_size": 1_000, "rollout_freq": 250, "bc_epochs": 1, "adv_steps": 20,
+                       "actor_lr_schedule": "constant"}},
 }
 
 

@@ -1,6 +1,6 @@
 """Plant a regression on purpose and check that `ocean-bench regress` catches it (issue 9).
 
-    python scripts/planted_regression.py BREAK [--suite ci] [--baseline results/baselines/ci.parquet]
+    python scripts/planted_regression.py BREAK [--suite ci] [--baseline baselines/ci.parquet]
 
 BREAK is one of the names in BREAKS below, or ``none`` (the unchanged code: regress must pass).
 The suite's runs are trained from scratch into a temporary results folder (or ``--results``) with
@@ -56,7 +56,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("brk", metavar="BREAK", choices=sorted(BREAKS))
     ap.add_argument("--suite", default="ci")
-    ap.add_argument("--baseline", default="results/baselines/ci.parquet")
+    ap.add_argument("--baseline", default="baselines/ci.parquet")
     ap.add_argument("--results", default=None, help="results folder (default: a temporary one)")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -29,8 +30,13 @@ err_console = Console(stderr=True)
 
 
 def _fail(exc: Exception) -> None:
-    err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+    """One line on stderr (the text printed as it is, never read as markup), exit code 2."""
+    err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
     raise typer.Exit(2)
+
+
+def _warn(line: str) -> None:
+    err_console.print(f"[yellow]warning:[/] {escape(line)}", highlight=False, soft_wrap=True)
 
 
 def _number_or(value: str, word: str, name: str) -> float | str:
@@ -70,6 +76,7 @@ def run_single(
     """Train one run and write results/<suite>/runs/<run_id>.parquet."""
     from ocean_bench.config import AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec, override
     from ocean_bench.profiles import apply_profile
+    from ocean_bench.store import check_writable
     from ocean_bench.suites import resolve_sources
     from ocean_bench.train import run
 
@@ -85,9 +92,10 @@ def run_single(
             seed=seed, device=device)
         spec = override(apply_profile(spec, profile), total_steps=steps)
         (spec,) = resolve_sources([spec])
+        check_writable(results, spec.suite)
     except OceanBenchError as exc:
         _fail(exc)
-    console.print(f"[bold]{spec.run_id}[/]  task={task} algo={algo} rollout={rollout} profile={profile}")
+    console.print(f"[bold]{spec.run_id}[/]  " + escape(f"task={task} algo={algo} rollout={rollout} profile={profile}"))
     columns = [TextColumn("{task.description:<9}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TimeRemainingColumn()]
     with Progress(*columns, console=console, disable=not sys.stdout.isatty()) as bar:
@@ -141,8 +149,10 @@ def run_suite(
     address: str = typer.Option(None, help="Ray cluster address ('auto', host:port); none: a local instance."),
     results: Path = typer.Option(Path("results"), help="Results root (shared by all nodes for --backend ray)."),
 ) -> None:
-    """Run every run of a suite that is not done yet (finished runs are skipped, interrupted ones resume)."""
+    """Run every run of a suite that is not done yet (finished runs are skipped, interrupted ones resume,
+    damaged ones are moved to <results>/<suite>/_damaged/ and trained again)."""
     from ocean_bench.schedule import run_state
+    from ocean_bench.store import check_writable, move_aside
 
     try:
         s, specs = _load(suite, profile, seeds, only)
@@ -159,8 +169,19 @@ def run_suite(
     if dry_run:
         _print_matrix(s, specs)
         return
-    todo = [sp for sp in specs if run_state(results, sp).state != "done"]
-    console.print(f"suite [bold]{s.name}[/] ({s.profile} profile): {len(specs)} runs, "
+    states = {sp.run_id: run_state(results, sp) for sp in specs}
+    try:
+        check_writable(results, s.name)
+        for sp in specs:
+            if states[sp.run_id].state == "damaged":
+                dest = move_aside(results, sp.suite, sp.run_id)
+                _warn(f"{states[sp.run_id].error}: moved its files to {dest}; training {sp.run_id} again")
+    except OceanBenchError as exc:
+        _fail(exc)
+    except OSError as exc:
+        _fail(OceanBenchError(f"cannot move a damaged run aside in {results} ({exc.strerror}: {exc.filename})"))
+    todo = [sp for sp in specs if states[sp.run_id].state != "done"]
+    console.print(f"suite [bold]{escape(s.name)}[/] ({s.profile} profile): {len(specs)} runs, "
                   f"{len(specs) - len(todo)} already done, {len(todo)} to run on {backend}")
     if not todo:
         return
@@ -203,7 +224,7 @@ def _run_with_progress(todo, results: Path, backend: str, workers: int, address:
         msg = f"{kind:<6} {spec.run_id}" + (f": {err}" if err else "")
         n = counts["done"] + counts["failed"]
         if tty:
-            bar.console.print(f"[{n}/{len(todo)}] {msg}", highlight=False)
+            bar.console.print(escape(f"[{n}/{len(todo)}] {msg}"), highlight=False)
         else:
             print(f"[{n}/{len(todo)}] {msg}", flush=True)
 
@@ -241,7 +262,7 @@ def _print_matrix(s, specs) -> None:
     cells: dict[tuple, list] = {}
     for sp in specs:
         cells.setdefault((sp.data.task, sp.agent.algo, sp.rollout.strategy, _cell_label(sp)), []).append(sp)
-    table = Table(title=f"{s.name}: {s.description} [{s.profile} profile]")
+    table = Table(title=escape(f"{s.name}: {s.description} [{s.profile} profile]"))
     for col in ("task", "algo", "rollout", "params", "seeds", "steps/run"):
         table.add_column(col)
     for (task, algo, strat, label), group in cells.items():
@@ -263,7 +284,7 @@ def status(
     only: list[str] = typer.Option(None),
     results: Path = typer.Option(Path("results")),
 ) -> None:
-    """Per cell of the suite: how many seeds are done / running / interrupted / failed / missing."""
+    """Per cell of the suite: how many seeds are done / running / interrupted / failed / damaged / missing."""
     from rich.table import Table
 
     from ocean_bench.schedule import STATES, run_state
@@ -276,7 +297,7 @@ def status(
     for sp in specs:
         cells.setdefault((sp.data.task, sp.agent.algo, sp.rollout.strategy, _cell_label(sp)), []).append(
             run_state(results, sp))
-    table = Table(title=f"{s.name} [{s.profile} profile] in {results}")
+    table = Table(title=escape(f"{s.name} [{s.profile} profile] in {results}"))
     for col in ("task", "algo", "rollout", "params", *STATES, "last error"):
         table.add_column(col)
     totals = dict.fromkeys(STATES, 0)
@@ -285,7 +306,8 @@ def status(
         for st in STATES:
             totals[st] += n[st]
         errors = [r.error for r in states if r.error]
-        table.add_row(*key, *(str(n[st]) if n[st] else "" for st in STATES), errors[-1] if errors else "")
+        table.add_row(*(escape(str(k)) for k in key), *(str(n[st]) if n[st] else "" for st in STATES),
+                      escape(errors[-1]) if errors else "")
     console.print(table)
     console.print(", ".join(f"{totals[st]} {st}" for st in STATES))
 
@@ -293,7 +315,7 @@ def status(
 @app.command("regress")
 def regress(
     suite: str = typer.Argument(..., help="Suite name or path (its runs are compared)."),
-    baseline: Path = typer.Option(..., help="Baseline Parquet file, e.g. results/baselines/ci.parquet."),
+    baseline: Path = typer.Option(..., help="Baseline Parquet file, e.g. baselines/ci.parquet."),
     results: Path = typer.Option(Path("results")),
     profile: str = typer.Option(None),
     seeds: str = typer.Option(None),
@@ -302,45 +324,73 @@ def regress(
     junit: Path = typer.Option(None, help="Also write a JUnit XML report here."),
     update_baseline: bool = typer.Option(False, "--update-baseline", help="Write the baseline from current results."),
 ) -> None:
-    """Compare the suite's final scores with a baseline: exit 0 all within tolerance, 1 otherwise, 2 usage error."""
+    """Compare the suite's final scores with a baseline. Exit 0: every cell within tolerance; 1: a cell's
+    verdict is not ok; 2: a usage error, or a file it could not read (the baseline, a damaged run)."""
+    import pandas as pd
     from rich.table import Table
 
     from ocean_bench import regress as rg
-    from ocean_bench.store import run_path
+    from ocean_bench.config import check_range
+    from ocean_bench.store import DamagedRun, read_run, run_path
 
     try:
+        check_range("--abs-floor", abs_floor, ">= 0")
+        check_range("--alpha", alpha, "(0, 1)")
         s, specs = _load(suite, profile, seeds, None)
-        files = [run_path(results, sp.suite, sp.run_id) for sp in specs]
-        present = [f for f in files if f.exists()]
-        import pandas as pd
-
-        current = rg.final_scores(pd.concat([pd.read_parquet(f) for f in present]) if present else pd.DataFrame())
+        frames, missing, damaged = [], 0, []
+        for sp in specs:
+            f = run_path(results, sp.suite, sp.run_id)
+            if not f.exists():
+                missing += 1
+                continue
+            try:
+                frames.append(read_run(f))
+            except DamagedRun as exc:
+                damaged.append(sp.run_id)
+                _warn(f"{exc}; left out")
+        current = rg.final_scores(pd.concat(frames) if frames else pd.DataFrame())
         if update_baseline:
-            if len(present) < len(files):
-                raise OceanBenchError(f"{len(files) - len(present)} of {len(files)} runs of suite {s.name} have no "
-                                      f"results in {results}; run the suite first")
-            rg.write_baseline(current, baseline)
-            console.print(f"baseline {baseline}: {len(current)} runs in {current.groupby(rg.CELL).ngroups} cells")
+            if missing or damaged:
+                raise OceanBenchError(f"{missing + len(damaged)} of {len(specs)} runs of suite {s.name} have no "
+                                      f"readable results in {results}; run the suite first")
+            _write_out(baseline, "baseline", lambda: rg.write_baseline(current, baseline))
+            console.print(escape(f"baseline {baseline}: {len(current)} runs in {current.groupby(rg.CELL).ngroups} "
+                                 f"cells"))
             return
         base = rg.read_baseline(baseline)
     except OceanBenchError as exc:
         _fail(exc)
     verdicts = rg.compare(base, current, abs_floor=abs_floor, alpha=alpha)
-    table = Table(title=f"regress {s.name} vs {baseline} (tolerance: max({abs_floor}, Welch {1 - alpha:.0%}))")
+    if junit is not None:
+        try:
+            _write_out(junit, "JUnit report", lambda: (junit.parent.mkdir(parents=True, exist_ok=True),
+                                                       junit.write_text(rg.junit_xml(verdicts, s.name))))
+        except OceanBenchError as exc:
+            _fail(exc)
+    table = Table(title=escape(f"regress {s.name} vs {baseline} (tolerance: max({abs_floor}, Welch {1 - alpha:.0%}))"))
     for col in ("cell", "seeds", "baseline", "current", "delta", "tolerance", "verdict"):
         table.add_column(col)
     colour = {"ok": "green", "improved": "yellow", "config changed": "yellow"}
     for v in verdicts:
-        table.add_row(v.label(), f"{v.n_current}/{v.n_baseline}", f"{v.baseline_mean:.2f}", f"{v.current_mean:.2f}",
-                      f"{v.delta:+.2f}", f"{v.tolerance:.2f}", f"[{colour.get(v.verdict, 'red')}]{v.verdict}[/]")
+        table.add_row(escape(v.label()), f"{v.n_current}/{v.n_baseline}", f"{v.baseline_mean:.2f}",
+                      f"{v.current_mean:.2f}", f"{v.delta:+.2f}", f"{v.tolerance:.2f}",
+                      f"[{colour.get(v.verdict, 'red')}]{v.verdict}[/]")
     console.print(table)
-    if junit is not None:
-        junit.parent.mkdir(parents=True, exist_ok=True)
-        junit.write_text(rg.junit_xml(verdicts, s.name))
     bad = [v for v in verdicts if not v.ok]
     console.print(f"{len(verdicts) - len(bad)} of {len(verdicts)} cells within tolerance")
+    if damaged:
+        _fail(OceanBenchError(f"{len(damaged)} run file(s) of suite {s.name} could not be read (named above); "
+                              f"no verdict on them: rerun `ocean-bench run suite {suite}` to retrain them"))
     if bad:
         raise typer.Exit(1)
+
+
+def _write_out(path: Path, what: str, write) -> None:
+    """``write()``, with an unwritable ``path`` turned into one line naming it."""
+    try:
+        write()
+    except OSError as exc:
+        raise OceanBenchError(f"cannot write the {what} {path} ({exc.strerror or type(exc).__name__})") from None
 
 
 @app.command("report")
@@ -354,11 +404,13 @@ def report(
     from ocean_bench.report import write_report
 
     try:
-        files = write_report(results, suite, out, profile=profile)
+        files = write_report(results, suite, out, profile=profile, warn=_warn)
     except OceanBenchError as exc:
         _fail(exc)
+    except OSError as exc:
+        _fail(OceanBenchError(f"cannot write the report to {out} ({exc.strerror}: {exc.filename})"))
     for f in files:
-        console.print(str(f), highlight=False, soft_wrap=True)
+        console.print(escape(str(f)), highlight=False, soft_wrap=True)
 
 
 @app.command("bench")
@@ -369,8 +421,13 @@ def bench(
     import torch
     from rich.table import Table
 
+    from ocean_bench.config import check_range
     from ocean_bench.estimate import REFERENCE, measured_rates
 
+    try:
+        check_range("--seconds", seconds, "> 0")
+    except OceanBenchError as exc:
+        _fail(exc)
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     table = Table(title=f"ocean-bench throughput (walker2d sizes, batch 256; torch {torch.__version__}, "
                         f"{torch.get_num_threads()} CPU threads)")

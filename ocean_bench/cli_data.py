@@ -234,12 +234,15 @@ def data_generate(
 ) -> None:
     """Generate (or find in the cache) built-in datasets and print each one's measured normalized score
     and fingerprint, and whether that fingerprint is the recorded one."""
+    from ocean_bench.config import RANGES, check_range
     from ocean_bench.data import builtin
     from ocean_bench.data.builtin import builtin_path, load_builtin
     from ocean_bench.data.policy_data import default_size
     from ocean_bench.data.tasks import all_task_names, builtin_missing, get_task
 
     try:
+        check_range("--size", size, RANGES["data.size"])
+        check_range("--seed", seed, RANGES["data.seed"])
         tasks = all_task_names() if task == "all" else [get_task(task).name]
     except OceanBenchError as exc:
         _fail(exc)

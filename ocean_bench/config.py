@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import asdict, dataclass, field, replace
 
 from ocean_bench import OceanBenchError
@@ -18,6 +19,8 @@ ALGO_DEFAULTS: dict[str, dict] = {
 ROLLOUTS = ("mbpo", "ocean", "noise", "truncation")
 SELECTIONS = ("min", "median", "random")
 PRECISIONS = ("fp32", "bf16")
+#: COMBO's states where Q is pushed down (AgentConfig.cql_rho)
+CQL_RHOS = ("mix", "model")
 #: options added after run ids were first published, with the value that reproduces the runs made
 #: before they existed: at that value they stay out of the hashes, so old run ids and cached
 #: models stay valid. ``section.field`` -> value.
@@ -28,6 +31,76 @@ def check_precision(what: str, value: str) -> None:
     """One-line error unless ``value`` is one of :data:`PRECISIONS`; ``what`` names the option."""
     if value not in PRECISIONS:
         raise OceanBenchError(f"{what} must be {' or '.join(PRECISIONS)}, got {value!r}")
+
+
+#: the allowed range of every numeric option, ``section.field`` (run-level: ``field``) -> ">= a", "> a" or
+#: an interval "[a, b]" / "(a, b)" / "(a, b]" / "[a, b)". None (the default) is always allowed; a tuple
+#: is checked element by element; a word (delta "random", u_T "mean") is checked by its section.
+RANGES = {
+    "data.size": ">= 1", "data.seed": ">= 0",
+    "dynamics.num_members": ">= 1", "dynamics.num_elites": ">= 1", "dynamics.hidden": ">= 1",
+    "dynamics.weight_decay": ">= 0", "dynamics.lr": "> 0", "dynamics.batch_size": ">= 1",
+    "dynamics.holdout_ratio": "(0, 1)", "dynamics.max_holdout": ">= 1", "dynamics.patience": ">= 1",
+    "dynamics.max_epochs": ">= 1", "dynamics.logvar_loss_coef": ">= 0",
+    "agent.actor_lr": "> 0", "agent.critic_lr": "> 0", "agent.alpha_lr": "> 0", "agent.gamma": "[0, 1]",
+    "agent.tau": "(0, 1]", "agent.batch_size": ">= 1", "agent.hidden": ">= 1", "agent.penalty_coef": ">= 0",
+    "agent.rollout_length": ">= 1", "agent.rollout_freq": ">= 1", "agent.rollout_batch_size": ">= 1",
+    "agent.model_retain_rollouts": ">= 1", "agent.real_ratio": "[0, 1]", "agent.cql_weight": ">= 0",
+    "agent.cql_temperature": "> 0", "agent.num_repeat_actions": ">= 1", "agent.combo_critic_hidden": ">= 1",
+    "agent.cql_alpha_lr": "> 0", "agent.adv_weight": ">= 0", "agent.adv_update_freq": ">= 0",
+    "agent.adv_steps": ">= 1", "agent.adv_batch_size": ">= 1", "agent.adv_rollout_length": ">= 1",
+    "agent.adv_lr": "> 0", "agent.bc_epochs": ">= 0", "agent.bc_batch_size": ">= 1", "agent.bc_lr": "> 0",
+    "rollout.n": ">= 1", "rollout.delta": "> 0", "rollout.u_T": ">= 0", "rollout.lam": "> 0",
+    "seed": ">= 0", "total_steps": ">= 1", "eval_every": ">= 1", "eval_episodes": ">= 1",
+    "final_eval_episodes": ">= 1", "checkpoint_every": ">= 1",
+}
+
+
+def in_range(value: float, rule: str) -> bool:
+    """Whether ``value`` is finite and satisfies ``rule`` (a :data:`RANGES` value)."""
+    if not math.isfinite(value):
+        return False
+    if rule[0] in "[(":
+        lo, hi = (float(x) for x in rule[1:-1].split(","))
+        return (lo <= value if rule[0] == "[" else lo < value) and (value <= hi if rule[-1] == "]" else value < hi)
+    op, bound = rule.split()
+    return value >= float(bound) if op == ">=" else value > float(bound)
+
+
+def check_range(name: str, value, rule: str) -> None:
+    """One-line error naming the option, the value and the allowed range unless ``value`` is in it."""
+    values = value if isinstance(value, tuple) else (value,)
+    for v in values:
+        if isinstance(v, int | float) and not isinstance(v, bool) and not in_range(v, rule):
+            what = f"must be {rule}" if rule[0] not in "[(" else f"must be in {rule}"
+            raise OceanBenchError(f"{name} {what}, got {value!r}" + (" (each value)" if values is value else ""))
+
+
+def check_ranges(section: str | None, obj) -> None:
+    """:func:`check_range` for every field of config section ``obj`` that :data:`RANGES` lists."""
+    prefix = f"{section}." if section else ""
+    for key, rule in RANGES.items():
+        if key.startswith(prefix) and (section or "." not in key):
+            check_range(key, getattr(obj, key[len(prefix):]), rule)
+
+
+def check_device(device: str) -> None:
+    """One-line error unless torch can run on ``device`` here: "cpu", or "cuda" / "cuda:N" with that GPU
+    visible."""
+    if device == "cpu":
+        return
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError):
+        dev = None
+    if dev is None or dev.type not in ("cpu", "cuda"):
+        raise OceanBenchError(f"unknown device {device!r}; valid: cpu, cuda, cuda:N")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise OceanBenchError(f"device {device!r}: no CUDA GPU is visible to torch here; use --device cpu")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise OceanBenchError(f"device {device!r}: this machine has {torch.cuda.device_count()} CUDA GPU(s)")
 
 
 def drop_unchanged(section: str, d: dict) -> dict:
@@ -42,6 +115,13 @@ class DataSpec:
     #: transitions of the built-in dataset (None: the full default size)
     size: int | None = None
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        from ocean_bench.data import SOURCES
+
+        if self.source not in SOURCES:
+            raise OceanBenchError(f"unknown data source {self.source!r}; valid: {', '.join(SOURCES)}")
+        check_ranges("data", self)
 
 
 @dataclass(frozen=True)
@@ -68,6 +148,10 @@ class DynamicsConfig:
 
     def __post_init__(self) -> None:
         check_precision("dynamics precision", self.precision)
+        check_ranges("dynamics", self)
+        if self.num_elites > self.num_members:
+            raise OceanBenchError(f"dynamics.num_elites ({self.num_elites}) must be <= dynamics.num_members "
+                                  f"({self.num_members})")
 
 
 @dataclass(frozen=True)
@@ -130,6 +214,9 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         check_precision("agent precision", self.precision)
+        check_ranges("agent", self)
+        if self.cql_rho not in CQL_RHOS:
+            raise OceanBenchError(f"unknown cql_rho {self.cql_rho!r}; valid: {', '.join(CQL_RHOS)}")
 
 
 @dataclass(frozen=True)
@@ -161,8 +248,7 @@ class RolloutConfig:
             raise OceanBenchError(f"delta must be a number or 'random', got {self.delta!r}")
         if isinstance(self.u_T, str) and self.u_T != "mean":
             raise OceanBenchError(f"u_T must be a number or 'mean', got {self.u_T!r}")
-        if self.n < 1:
-            raise OceanBenchError(f"n (exploration actions) must be >= 1, got {self.n}")
+        check_ranges("rollout", self)
         check_precision("model_precision", self.model_precision)
         from ocean_bench.dynamics.uncertainty import get_estimator
 
@@ -193,6 +279,8 @@ class RunSpec:
     device: str = "cpu"
 
     def __post_init__(self) -> None:
+        check_ranges(None, self)
+        check_device(self.device)
         if self.agent.algo not in ALGOS:
             raise OceanBenchError(f"unknown algo {self.agent.algo!r}; valid: {', '.join(ALGOS)}")
         from ocean_bench.data.tasks import get_task

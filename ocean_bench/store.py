@@ -2,6 +2,11 @@
 
 Layout: ``<root>/<suite>/runs/<run_id>.parquet`` and ``<root>/<suite>/_manifests/<run_id>.json``
 (the leading underscore keeps manifests out of ``pandas.read_parquet(<root>)``).
+
+A finished run is a readable Parquet file with a final row and a manifest that says "done",
+written in that order. Nothing read from the store is trusted: a file that cannot be read (cut
+short, 0 bytes, not JSON / Parquet) raises :class:`DamagedRun`, a one-line error naming the file;
+:func:`move_aside` moves a damaged run's files to ``<root>/<suite>/_damaged/`` (never deletes them).
 """
 
 from __future__ import annotations
@@ -12,6 +17,12 @@ from pathlib import Path
 
 import pandas as pd
 
+from ocean_bench import OceanBenchError
+
+
+class DamagedRun(OceanBenchError):
+    """A file of the store that cannot be read or says something impossible (one line: file and reason)."""
+
 
 def run_path(root: Path, suite: str, run_id: str) -> Path:
     return Path(root) / suite / "runs" / f"{run_id}.parquet"
@@ -21,15 +32,29 @@ def manifest_path(root: Path, suite: str, run_id: str) -> Path:
     return Path(root) / suite / "_manifests" / f"{run_id}.json"
 
 
+class StoreWriteError(OceanBenchError):
+    """A file of the store could not be written (one line: the file and the reason)."""
+
+
 def _atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         write(tmp)
         os.replace(tmp, path)
+    except OSError as exc:
+        raise StoreWriteError(f"cannot write {path} ({exc.strerror or type(exc).__name__})") from None
     finally:
-        if tmp.exists():
+        if tmp.is_file():
             tmp.unlink()
+
+
+def check_writable(root: Path, suite: str) -> None:
+    """:class:`StoreWriteError` unless every folder a run writes to can take a file: checked before
+    training, so that a run never trains to the end and then loses its result."""
+    for folder in ("runs", "_manifests", "_samples", "_checkpoints"):
+        _atomic(Path(root) / suite / folder / ".write-check", lambda p: p.write_bytes(b""))
+        (Path(root) / suite / folder / ".write-check").unlink()
 
 
 def write_run(root: Path, suite: str, run_id: str, df: pd.DataFrame) -> Path:
@@ -55,13 +80,60 @@ def write_manifest(root: Path, suite: str, run_id: str, manifest: dict) -> Path:
     return path
 
 
+def _reason(exc: Exception) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
 def read_manifest(root: Path, suite: str, run_id: str) -> dict | None:
+    """The run's manifest, None when it has none; :class:`DamagedRun` when it cannot be read."""
     path = manifest_path(root, suite, run_id)
-    return json.loads(path.read_text()) if path.exists() else None
+    if not path.exists():
+        return None
+    try:
+        man = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise DamagedRun(f"manifest {path} is unreadable ({_reason(exc)})") from None
+    if not isinstance(man, dict) or not isinstance(man.get("status"), str):
+        raise DamagedRun(f"manifest {path} is unreadable (not a JSON object with a status)")
+    return man
 
 
-def read_suite(root: Path, suite: str) -> pd.DataFrame:
-    files = sorted((Path(root) / suite / "runs").glob("*.parquet"))
+def read_run(path: Path) -> pd.DataFrame:
+    """One run's rows; :class:`DamagedRun` unless the file is readable Parquet with a final row."""
+    try:
+        df = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises several types for a torn file; all mean the same here
+        raise DamagedRun(f"run file {path} is unreadable ({_reason(exc)})") from None
+    if "final" not in df.columns or not df["final"].astype(bool).any():
+        raise DamagedRun(f"run file {path} is damaged (no final evaluation row)")
+    return df
+
+
+def move_aside(root: Path, suite: str, run_id: str) -> Path | None:
+    """Move a damaged run's files (Parquet, manifest, samples) to ``<root>/<suite>/_damaged/<run_id>.<time>/``
+    so that it can be trained again; returns that folder (None when there was nothing to move)."""
+    import time
+
+    files = [p for p in (run_path(root, suite, run_id), manifest_path(root, suite, run_id),
+                         samples_path(root, suite, run_id)) if p.exists()]
     if not files:
-        return pd.DataFrame()
-    return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+        return None
+    dest = Path(root) / suite / "_damaged" / f"{run_id}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}"
+    dest.mkdir(parents=True, exist_ok=True)
+    for p in files:
+        os.replace(p, dest / f"{p.parent.name}-{p.name}")
+    return dest
+
+
+def read_suite(root: Path, suite: str, warn=None) -> pd.DataFrame:
+    """Every readable run of a suite; a damaged run file is left out and ``warn(line)`` is called with
+    the reason (default: nothing is said)."""
+    frames = []
+    for f in sorted((Path(root) / suite / "runs").glob("*.parquet")):
+        try:
+            frames.append(read_run(f))
+        except DamagedRun as exc:
+            if warn is not None:
+                warn(f"{exc}; left out")
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()

@@ -193,10 +193,10 @@ def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] |
     if seeds is None:
         if isinstance(raw_seeds, int) and not isinstance(raw_seeds, bool) and raw_seeds > 0:
             seeds = list(range(raw_seeds))
-        elif isinstance(raw_seeds, list) and raw_seeds and all(isinstance(s, int) for s in raw_seeds):
+        elif isinstance(raw_seeds, list) and raw_seeds and all(isinstance(s, int) and s >= 0 for s in raw_seeds):
             seeds = list(raw_seeds)
         else:
-            chk.fail("seeds", f"{raw_seeds!r} is not a positive int or a list of ints")
+            chk.fail("seeds", f"{raw_seeds!r} is not a positive int or a list of ints >= 0")
 
     def settings_of(where: str, table) -> dict:
         if not isinstance(table, dict):
@@ -300,7 +300,10 @@ def parse_seeds(text: str | None) -> list[int] | None:
         return None
     try:
         if "," in text:
-            return [int(t) for t in text.split(",") if t.strip()]
+            seeds = [int(t) for t in text.split(",") if t.strip()]
+            if not seeds or min(seeds) < 0:
+                raise OceanBenchError(f"--seeds: each seed must be >= 0, got {text!r}")
+            return seeds
         n = int(text)
     except ValueError:
         raise OceanBenchError(f"--seeds expects N or a comma list, got {text!r}") from None

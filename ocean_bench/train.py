@@ -34,7 +34,7 @@ from ocean_bench.dynamics.train import get_ensemble
 from ocean_bench.envs import termination_fn
 from ocean_bench.evaluate import EnvPool, evaluate
 from ocean_bench.rollout import make_rollout
-from ocean_bench.store import write_manifest, write_run, write_samples
+from ocean_bench.store import StoreWriteError, check_writable, write_manifest, write_run, write_samples
 
 LOSS_KEYS = ("actor_loss", "critic_loss", "alpha", "q_mean")
 #: per-step diagnostics only some agents return (COMBO's conservative gap and its multiplier); NaN otherwise
@@ -58,13 +58,13 @@ def resolved_settings(spec: RunSpec) -> dict:
     settings.update({k: v for k, v in (("real_ratio", a.real_ratio), ("rollout_freq", a.rollout_freq))
                      if v is not None})
     if a.algo == "mopo":
-        settings["rollout_length"] = a.rollout_length or hp.mopo_rollout_length
+        settings["rollout_length"] = a.rollout_length if a.rollout_length is not None else hp.mopo_rollout_length
         settings["penalty_coef"] = a.penalty_coef if a.penalty_coef is not None else hp.mopo_penalty_coef
     if a.algo == "combo":
-        settings["rollout_length"] = a.rollout_length or hp.combo_rollout_length
+        settings["rollout_length"] = a.rollout_length if a.rollout_length is not None else hp.combo_rollout_length
         settings["cql_weight"] = a.cql_weight if a.cql_weight is not None else hp.combo_cql_weight
     if a.algo == "rambo":
-        settings["rollout_length"] = a.rollout_length or hp.rambo_rollout_length
+        settings["rollout_length"] = a.rollout_length if a.rollout_length is not None else hp.rambo_rollout_length
         settings["adv_weight"] = a.adv_weight if a.adv_weight is not None else hp.rambo_adv_weight
     return settings
 
@@ -103,19 +103,23 @@ def run(spec: RunSpec, results_root: Path, progress: Callable[[str, int, int], N
     Resumes from ``<root>/<suite>/_checkpoints/<run_id>.pt`` when an earlier attempt left one (the
     numbers are then the same as without the interruption). ``progress(phase, done, total)`` is
     called as work advances (phase: data, dynamics, train)."""
+    check_writable(results_root, spec.suite)
     manifest = base_manifest(spec)
     manifest["pid"] = os.getpid()
     write_manifest(results_root, spec.suite, spec.run_id, manifest)
     ckpt = checkpoint_path(results_root, spec)
     try:
         df, extra = _train(spec, progress, ckpt)
+        samples = extra.pop("samples")
+        write_samples(results_root, spec.suite, spec.run_id, samples)
+        write_run(results_root, spec.suite, spec.run_id, df)  # the Parquet first, then the manifest says done
     except BaseException as exc:
         manifest.update(status="failed", error=f"{type(exc).__name__}: {exc}", finished=time.time())
-        write_manifest(results_root, spec.suite, spec.run_id, manifest)
+        try:
+            write_manifest(results_root, spec.suite, spec.run_id, manifest)
+        except StoreWriteError:
+            pass  # the first error is the one to see; the manifest stays "running" (then "interrupted")
         raise
-    samples = extra.pop("samples")
-    write_samples(results_root, spec.suite, spec.run_id, samples)
-    write_run(results_root, spec.suite, spec.run_id, df)
     manifest.update(status="done", finished=time.time(), **extra)
     write_manifest(results_root, spec.suite, spec.run_id, manifest)
     ckpt.unlink(missing_ok=True)

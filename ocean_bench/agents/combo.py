@@ -39,8 +39,6 @@ from ocean_bench import OceanBenchError
 from ocean_bench.agents.sac import SAC
 from ocean_bench.config import AgentConfig
 
-RHO = ("mix", "model")
-
 
 class COMBO(SAC):
     """COMBO on batches laid out by the training loop: ``n_real(B)`` real rows first, then model rows.
@@ -51,8 +49,6 @@ class COMBO(SAC):
     def __init__(self, cfg: AgentConfig, obs_dim: int, act_dim: int, cql_weight: float, real_ratio: float,
                  device: str = "cpu") -> None:
         super().__init__(cfg, obs_dim, act_dim, device, critic_hidden=cfg.combo_critic_hidden)
-        if cfg.cql_rho not in RHO:
-            raise OceanBenchError(f"unknown cql_rho {cfg.cql_rho!r}; valid: {', '.join(RHO)}")
         if not 0.0 < real_ratio <= 1.0:
             raise OceanBenchError(f"COMBO needs real rows in its batch: real_ratio must be in (0, 1], got {real_ratio}")
         if cfg.cql_rho == "model" and real_ratio == 1.0:

@@ -39,10 +39,10 @@ def _render(plot: figs.Plot) -> tuple[bytes, bytes]:
     return png.getvalue(), svg.getvalue()
 
 
-def write_report(root: Path, suite: str, out: Path, profile: str | None = None) -> list[Path]:
+def write_report(root: Path, suite: str, out: Path, profile: str | None = None, warn=None) -> list[Path]:
     """Render suite ``suite`` of results root ``root`` into ``out/<suite>/``; returns the files written.
     Raises OceanBenchError for an unknown suite, no results, or mixed profiles without ``profile``."""
-    res = load_results(root, suite, profile)
+    res = load_results(root, suite, profile, warn=warn)
     base = Path(out) / suite
     written: list[Path] = []
     tables = [to_grid(t) for t in build_tables(res)]

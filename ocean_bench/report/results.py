@@ -129,13 +129,18 @@ def _expected(suite: str, profile: str, notes: list[str]) -> tuple[dict[CellKey,
     return out, s.description
 
 
-def load_results(root: Path, suite: str, profile: str | None = None) -> SuiteResults:
+def load_results(root: Path, suite: str, profile: str | None = None, warn=None) -> SuiteResults:
     """Read ``<root>/<suite>/runs/*.parquet``. Raises OceanBenchError (one line) when the suite is
-    unknown and has no results, when it has none, or when several profiles are mixed and none is chosen."""
+    unknown and has no results, when it has none, or when several profiles are mixed and none is chosen.
+    A damaged run file is left out: ``warn(line)`` names it, and so do the report's notes."""
     from ocean_bench.suites import find_suite
 
     root = Path(root)
-    df = read_suite(root, suite)
+    damaged: list[str] = []
+    df = read_suite(root, suite, warn=damaged.append)
+    for line in damaged:
+        if warn is not None:
+            warn(line)
     if df.empty:
         try:
             find_suite(suite)
@@ -153,7 +158,7 @@ def load_results(root: Path, suite: str, profile: str | None = None) -> SuiteRes
         raise OceanBenchError(f"no results of profile {profile!r} for suite {suite!r} in {root} "
                               f"(it has: {', '.join(profiles)})")
     df = df[df["profile"] == profile].copy()
-    notes: list[str] = []
+    notes: list[str] = list(damaged)
     df["key"] = [key_of_row(r) for r in df.itertuples(index=False)]
     runs, curves = [], []
     for run_id, g in df.groupby("run_id", sort=True):

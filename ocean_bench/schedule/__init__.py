@@ -11,9 +11,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ocean_bench.config import RunSpec
-from ocean_bench.store import read_manifest, run_path
+from ocean_bench.store import DamagedRun, read_manifest, read_run, run_path
 
-STATES = ("done", "running", "interrupted", "failed", "missing")
+STATES = ("done", "running", "interrupted", "failed", "damaged", "missing")
 
 
 @dataclass(frozen=True)
@@ -39,24 +39,39 @@ def _pid_alive(pid: int) -> bool:
 
 
 def run_state(root: Path, spec: RunSpec) -> RunState:
-    """done: Parquet written; running: a live process on this host (or another host) works on it;
-    interrupted: its process on this host is gone (it will resume from its checkpoint);
-    failed: it raised (the error's last line is kept); missing: never started."""
-    man = read_manifest(root, spec.suite, spec.run_id)
-    if run_path(root, spec.suite, spec.run_id).exists() and (man is None or man.get("status") == "done"):
-        return RunState(spec.run_id, "done")
+    """done: a readable Parquet with a final row and a manifest that says done; running: a live process
+    on this host (or another host) works on it; interrupted: its process on this host is gone (it will
+    resume from its checkpoint); failed: it raised (the error's last line is kept); damaged: a file of
+    it cannot be read, or says done without the other (the reason is kept; ``run suite`` moves the
+    files aside and trains it again); missing: never started."""
+    parquet = run_path(root, spec.suite, spec.run_id)
+    try:
+        man = read_manifest(root, spec.suite, spec.run_id)
+    except DamagedRun as exc:
+        return RunState(spec.run_id, "damaged", str(exc))
     if man is None:
+        if parquet.exists():
+            return RunState(spec.run_id, "damaged", f"run file {parquet} has no manifest")
         return RunState(spec.run_id, "missing")
     status = man.get("status")
+    if status == "done":
+        if not parquet.exists():
+            return RunState(spec.run_id, "damaged", f"manifest says done but {parquet} does not exist")
+        try:
+            read_run(parquet)
+        except DamagedRun as exc:
+            return RunState(spec.run_id, "damaged", str(exc))
+        return RunState(spec.run_id, "done")
     if status == "failed":
         err = (man.get("error") or "").strip().splitlines()
         return RunState(spec.run_id, "failed", err[-1] if err else "unknown error")
     if status == "running":
         same_host = man.get("host") == socket.gethostname()
-        if same_host and man.get("pid") and not _pid_alive(int(man["pid"])):
+        pid = man.get("pid")
+        if same_host and isinstance(pid, int) and not _pid_alive(pid):
             return RunState(spec.run_id, "interrupted")
         return RunState(spec.run_id, "running")
-    return RunState(spec.run_id, "missing")
+    return RunState(spec.run_id, "damaged", f"manifest of {spec.run_id} has an unknown status {status!r}")
 
 
 def progress_path(root: Path, spec: RunSpec) -> Path:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from ocean_bench.config import RunSpec
 from ocean_bench.schedule import execute, run_state
-from ocean_bench.store import read_manifest, write_manifest
+from ocean_bench.store import DamagedRun, read_manifest, write_manifest
 
 
 def threads_per_worker(workers: int) -> int:
@@ -76,6 +76,9 @@ def run_local(specs: list[RunSpec], root: Path, workers: int = 1, threads: int |
 
 
 def _mark_worker_died(root: Path, spec: RunSpec) -> None:
-    man = read_manifest(root, spec.suite, spec.run_id) or {"run_id": spec.run_id}
+    try:
+        man = read_manifest(root, spec.suite, spec.run_id) or {"run_id": spec.run_id}
+    except DamagedRun:
+        man = {"run_id": spec.run_id}
     man.update(status="failed", error="worker process died (killed or out of memory); rerun to resume")
     write_manifest(root, spec.suite, spec.run_id, man)

@@ -1,0 +1,199 @@
+"""Bad input never crashes, never lies: exit code 2, one line naming the bad thing and what is allowed,
+no traceback, and nothing in the results store or the cache changed."""
+
+import os
+import textwrap
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+from report_fixtures import write_synthetic_run
+from typer.testing import CliRunner
+
+from ocean_bench.cli import app
+
+runner = CliRunner()
+
+
+def _snapshot(*roots: Path) -> dict:
+    return {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for r in roots if r.exists()
+            for p in r.rglob("*") if p.is_file()}
+
+
+def _suite(tmp_path, body: str, name="bad.toml", seeds="1") -> Path:
+    p = tmp_path / name
+    p.write_text(f'profile = "test"\nseeds = {seeds}\n' + textwrap.dedent(body))
+    return p
+
+
+MATRIX = '[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\nrollout = "mbpo"\n'
+
+
+def _check(tmp_path, args: list[str], needles: list[str]) -> None:
+    """Run the CLI with ``args`` ({res}, {suite} ... filled in by the caller); assert the clean error."""
+    res = tmp_path / "res"
+    cache = Path(os.environ["OCEAN_BENCH_CACHE"])
+    before = _snapshot(res, cache)
+    out = runner.invoke(app, args)
+    lines = [ln for ln in out.output.splitlines() if ln.strip()]
+    assert out.exit_code == 2, out.output
+    assert out.exception is None or isinstance(out.exception, SystemExit), repr(out.exception)
+    assert "Traceback" not in out.output
+    assert len(lines) == 1 and lines[0].startswith("error: "), out.output
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    assert _snapshot(res, cache) == before
+
+
+@pytest.fixture
+def store(tmp_path):
+    """A results store with one finished run (a final row) of suite 'bad' at its spec's run id."""
+    from ocean_bench.store import write_run
+    from ocean_bench.suites import load_suite
+
+    res = tmp_path / "res"
+    (sp,) = load_suite(str(_suite(tmp_path, MATRIX))).specs
+    rid = write_synthetic_run(res, "bad", "hopper-random-v2", "mopo", "mbpo", 0, [1.0, 2.0], profile="test")
+    df = pd.read_parquet(res / "bad" / "runs" / f"{rid}.parquet")
+    (res / "bad" / "runs" / f"{rid}.parquet").unlink()
+    write_run(res, "bad", sp.run_id, df.assign(run_id=sp.run_id, config_hash=sp.config_hash))
+    return res
+
+
+# --- class 4: numbers out of range, the same check for the CLI and for suite files ---------------------
+RUN_SINGLE = [
+    (["--steps", "0"], ["total_steps must be >= 1", "0"]),
+    (["--steps", "-5"], ["total_steps must be >= 1", "-5"]),
+    (["--lambda", "-1"], ["rollout.lam must be > 0", "-1"]),
+    (["--lambda", "0"], ["rollout.lam must be > 0"]),
+    (["--lambda", "nan"], ["rollout.lam must be > 0", "nan"]),
+    (["--lambda", "inf"], ["rollout.lam must be > 0", "inf"]),
+    (["--rollout-length", "-2"], ["agent.rollout_length must be >= 1", "-2"]),
+    (["--rollout-length", "0"], ["agent.rollout_length must be >= 1", "0"]),
+    (["--delta", "-1"], ["rollout.delta must be > 0", "-1"]),
+    (["--delta", "0"], ["rollout.delta must be > 0"]),
+    (["--u-t", "-1"], ["rollout.u_T must be >= 0", "-1"]),
+    (["--seed", "-1"], ["seed must be >= 0", "-1"]),
+    (["--n-explore", "0"], ["rollout.n must be >= 1", "0"]),
+    (["--penalty-coef", "-1"], ["agent.penalty_coef must be >= 0", "-1"]),
+    # class 6: devices
+    (["--device", "foo"], ["unknown device 'foo'", "cpu, cuda"]),
+    (["--device", "cuda:99"], ["cuda:99"]),
+]
+
+
+@pytest.mark.parametrize("args,needles", RUN_SINGLE, ids=[" ".join(a) for a, _ in RUN_SINGLE])
+def test_run_single_refuses_before_any_work(tmp_path, args, needles):
+    _check(tmp_path, ["run", "single", "--profile", "test", *args, "--results", str(tmp_path / "res")], needles)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+def test_cuda_without_a_gpu(tmp_path):
+    _check(tmp_path, ["run", "single", "--device", "cuda", "--results", str(tmp_path / "res")],
+           ["device 'cuda'", "no CUDA GPU"])
+
+
+SUITE_VALUES = [
+    ('[defaults.agent]\nbatch_size = 0\n', ["agent.batch_size must be >= 1", "0"]),
+    ('[defaults.rollout]\nlam = -1\n', ["rollout.lam must be > 0"]),
+    ('[defaults.dynamics]\nholdout_ratio = 1.5\n', ["dynamics.holdout_ratio must be in (0, 1)", "1.5"]),
+    ('[defaults.dynamics]\nnum_elites = 9\n', ["dynamics.num_elites (9) must be <= dynamics.num_members (7)"]),
+    ('[defaults.agent]\ngamma = 2\n', ["agent.gamma must be in [0, 1]", "2"]),
+    ('[defaults.agent]\nhidden = [256, 0]\n', ["agent.hidden must be >= 1", "(256, 0)"]),
+    ('[defaults.agent]\nreal_ratio = 1.5\n', ["agent.real_ratio must be in [0, 1]"]),
+    ('[defaults.agent]\nactor_lr = 0\n', ["agent.actor_lr must be > 0"]),
+    ('[defaults.rollout]\ndelta = -0.1\n', ["rollout.delta must be > 0"]),
+    ('"rollout.n" = 0\n', ["rollout.n must be >= 1"]),
+    ('"data.seed" = -1\n', ["data.seed must be >= 0"]),
+    # class 9: every value is checked when the suite expands, so --dry-run refuses it
+    ('source = "nope"\n', ["unknown data source 'nope'", "builtin, d4rl"]),
+    ('[defaults.agent]\ncql_rho = "both"\n', ["unknown cql_rho 'both'", "mix, model"]),
+    ('device = "foo"\n', ["unknown device 'foo'"]),
+]
+
+
+@pytest.mark.parametrize("body,needles", SUITE_VALUES, ids=[b.strip().replace("\n", " ") for b, _ in SUITE_VALUES])
+def test_suite_value_out_of_range_fails_at_dry_run(tmp_path, body, needles):
+    suite = _suite(tmp_path, MATRIX + body)
+    for cmd in (["run", "suite", str(suite), "--dry-run"], ["status", str(suite)]):
+        _check(tmp_path, [*cmd, "--results", str(tmp_path / "res")], [str(suite), *needles])
+
+
+@pytest.mark.parametrize("seeds,needles", [("-1,-2", ["--seeds", "-1,-2", ">= 0"]), ("0", ["--seeds must be >= 1"])])
+def test_cli_seeds_out_of_range(tmp_path, seeds, needles):
+    suite = _suite(tmp_path, MATRIX)
+    _check(tmp_path, ["run", "suite", str(suite), "--seeds", seeds, "--results", str(tmp_path / "res")], needles)
+
+
+def test_suite_file_negative_seed(tmp_path):
+    suite = _suite(tmp_path, MATRIX, seeds="[-1]")
+    _check(tmp_path, ["run", "suite", str(suite), "--dry-run"], [str(suite), "seeds", ">= 0"])
+
+
+CLI_NUMBERS = [
+    (["regress", "{suite}", "--baseline", "{base}", "--alpha", "2"], ["--alpha must be in (0, 1)", "2"]),
+    (["regress", "{suite}", "--baseline", "{base}", "--alpha", "0"], ["--alpha must be in (0, 1)"]),
+    (["regress", "{suite}", "--baseline", "{base}", "--abs-floor", "-5"], ["--abs-floor must be >= 0", "-5"]),
+    (["bench", "--seconds", "0"], ["--seconds must be > 0"]),
+    (["bench", "--seconds", "-1"], ["--seconds must be > 0"]),
+    (["data", "info", "hopper-random-v2", "--source", "builtin", "--size", "0"], ["data.size must be >= 1"]),
+    (["data", "generate", "hopper-random-v2", "--size", "0"], ["--size must be >= 1"]),
+    (["data", "generate", "hopper-random-v2", "--seed", "-1"], ["--seed must be >= 0"]),
+]
+
+
+@pytest.mark.parametrize("args,needles", CLI_NUMBERS, ids=[" ".join(a) for a, _ in CLI_NUMBERS])
+def test_cli_only_numbers_out_of_range(tmp_path, store, args, needles):
+    suite = _suite(tmp_path, MATRIX)
+    base = tmp_path / "base.parquet"
+    args = [a.format(suite=suite, base=base) for a in args]
+    if args[0] == "regress":
+        args += ["--results", str(store)]
+    _check(tmp_path, args, needles)
+    assert not base.exists()
+
+
+# --- class 6: unwritable places (a regular file where a folder must be: refused even for root) -------
+def test_unwritable_results_folder_is_refused_before_training(tmp_path):
+    blocker = tmp_path / "res"
+    blocker.mkdir()
+    (blocker / "single").write_text("a file where the suite folder goes")
+    _check(tmp_path, ["run", "single", "--profile", "test", "--results", str(blocker)], ["cannot write", "single"])
+    suite = _suite(tmp_path, MATRIX)
+    (blocker / "bad").write_text("a file where the suite folder goes")
+    _check(tmp_path, ["run", "suite", str(suite), "--results", str(blocker)], ["cannot write", "bad"])
+
+
+@pytest.mark.parametrize("what", ["report --out", "regress --junit", "regress --update-baseline"])
+def test_unwritable_outputs_are_one_line(tmp_path, store, what):
+    suite = _suite(tmp_path, MATRIX)
+    wall = tmp_path / "wall"
+    wall.write_text("a file, not a folder")
+    base = tmp_path / "base.parquet"
+    if what == "report --out":
+        args = ["report", "bad", "--results", str(store), "--out", str(wall / "reports")]
+        needles = ["cannot write the report", str(wall)]
+    else:
+        args = ["regress", str(suite), "--results", str(store)]
+        if what == "regress --junit":
+            assert runner.invoke(app, [*args, "--baseline", str(base), "--update-baseline"]).exit_code == 0
+            args += ["--baseline", str(base), "--junit", str(wall / "j.xml")]
+            needles = ["cannot write the JUnit report", str(wall)]
+        else:
+            args += ["--baseline", str(wall / "b.parquet"), "--update-baseline"]
+            needles = ["cannot write the baseline", str(wall)]
+    _check(tmp_path, args, needles)
+
+
+# --- class 7: error text is printed as it is, never read as rich markup -----------------------------
+@pytest.mark.parametrize("name", ["x[/x]", "[red]y", "[bold]z[/bold]"])
+def test_suite_path_with_brackets_is_printed_as_it_is(tmp_path, name):
+    path = str(tmp_path / name / "s.toml")
+    _check(tmp_path, ["run", "suite", path, "--dry-run"], [f"suite file {path} does not exist"])
+    _check(tmp_path, ["status", path], [f"suite file {path} does not exist"])
+
+
+def test_markup_in_a_message_is_printed_as_it_is(tmp_path):
+    suite = _suite(tmp_path, "")
+    _check(tmp_path, ["run", "suite", str(suite), "--dry-run"], ["needs at least one [[matrix]] block"])

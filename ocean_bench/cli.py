@@ -186,9 +186,11 @@ def run_suite(
     if not todo:
         return
     outcome = _run_with_progress(todo, results, backend, workers, address, threads)
-    failed = [rid for rid, st in outcome.items() if st != "done"]
-    console.print(f"suite {s.name}: {len(outcome) - len(failed)} finished, {len(failed)} failed"
-                  + (f"; see `ocean-bench status {suite}`" if failed else ""))
+    failed = [rid for rid, st in outcome.items() if st == "failed"]
+    skipped = [rid for rid, st in outcome.items() if st == "skipped"]
+    console.print(escape(f"suite {s.name}: {len(outcome) - len(failed) - len(skipped)} finished, {len(failed)} failed"
+                         + (f", {len(skipped)} skipped (another process has them)" if skipped else "")
+                         + (f"; see `ocean-bench status {suite}`" if failed else "")))
     if failed:
         raise typer.Exit(1)
 
@@ -206,7 +208,7 @@ def _run_with_progress(todo, results: Path, backend: str, workers: int, address:
     overall = bar.add_task("[bold]suite", total=len(todo))
     run_bars: dict[str, int] = {}
     running: dict[str, object] = {}
-    counts = {"done": 0, "failed": 0}
+    counts = {"done": 0, "failed": 0, "skipped": 0}
     last_line = [_time.monotonic()]
 
     def on_event(kind: str, spec, err: str | None) -> None:
@@ -222,7 +224,7 @@ def _run_with_progress(todo, results: Path, backend: str, workers: int, address:
         counts[kind] += 1
         bar.advance(overall)
         msg = f"{kind:<6} {spec.run_id}" + (f": {err}" if err else "")
-        n = counts["done"] + counts["failed"]
+        n = sum(counts.values())
         if tty:
             bar.console.print(escape(f"[{n}/{len(todo)}] {msg}"), highlight=False)
         else:
@@ -236,7 +238,7 @@ def _run_with_progress(todo, results: Path, backend: str, workers: int, address:
                            description=f"{rid} [{p['phase']}]")
         if not tty and _time.monotonic() - last_line[0] > 30:
             last_line[0] = _time.monotonic()
-            print(f"progress: {counts['done'] + counts['failed']}/{len(todo)} finished, {len(running)} running",
+            print(f"progress: {sum(counts.values())}/{len(todo)} finished, {len(running)} running",
                   flush=True)
 
     with bar:

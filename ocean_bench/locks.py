@@ -1,4 +1,8 @@
-"""Inter-process file locks, so that a dataset or a dynamics model is never built twice at once."""
+"""Inter-process file locks, so that a dataset, a dynamics model or a run is never built twice at once.
+
+These are ``flock`` locks: the kernel releases one when its holder dies, so a lock whose holder was
+killed is free again (taken over by the next process that asks).
+"""
 
 from __future__ import annotations
 
@@ -17,5 +21,23 @@ def file_lock(target: Path):
         fcntl.flock(fh, fcntl.LOCK_EX)
         try:
             yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
+def try_lock(target: Path):
+    """Exclusive lock on ``<target>.lock`` if it is free: yields True (held until the block ends), or
+    False at once when another live process holds it."""
+    lock = Path(str(target) + ".lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock, "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)

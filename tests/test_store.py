@@ -1,7 +1,12 @@
 """The store validates what it reads: a damaged run is shown as damaged, moved aside (never deleted)
 and trained again by the next `run suite`; `report` and `regress` leave it out with a warning."""
 
+import os
+import re
 import shutil
+import socket
+import subprocess
+import sys
 import textwrap
 from pathlib import Path
 
@@ -10,8 +15,16 @@ import pytest
 from typer.testing import CliRunner
 
 from ocean_bench.cli import app
-from ocean_bench.schedule import run_state
-from ocean_bench.store import DamagedRun, manifest_path, read_manifest, read_run, read_suite, run_path
+from ocean_bench.schedule import run_lock_path, run_state
+from ocean_bench.store import (
+    DamagedRun,
+    manifest_path,
+    read_manifest,
+    read_run,
+    read_suite,
+    run_path,
+    write_manifest,
+)
 from ocean_bench.suites import load_suite
 
 runner = CliRunner()
@@ -142,3 +155,63 @@ def test_the_repositorys_results_folder_holds_only_run_files():
         if not any(part.startswith(("_", ".")) for part in p.relative_to(results).parts):
             assert {"run_id", "step", "final"} <= set(pq.read_schema(p).names), p
     assert len(read_baseline(repo / "baselines" / "ci.parquet"))
+
+
+def _suite_file(tmp_path, seeds=2):
+    p = tmp_path / "cc.toml"
+    p.write_text(f'profile = "test"\nseeds = {seeds}\n[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\n'
+                 'rollout = "mbpo"\n')
+    return p
+
+
+def _cli(*args):
+    return [sys.executable, "-m", "ocean_bench.cli", *args]
+
+
+@pytest.mark.slow
+def test_two_concurrent_suites_on_one_folder_train_each_run_once(tmp_path):
+    suite, res = _suite_file(tmp_path), tmp_path / "res"
+    cmd = _cli("run", "suite", str(suite), "--results", str(res), "--threads", "1")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    trained = [ln.split()[-1] for out, _ in outs for ln in out.splitlines() if re.match(r"\[\d+/\d+\] done ", ln)]
+    specs = load_suite(str(suite)).specs
+    assert sorted(trained) == sorted(sp.run_id for sp in specs)  # each run trained by exactly one process
+    for sp in specs:
+        assert run_state(res, sp).state == "done"
+        assert read_manifest(res, sp.suite, sp.run_id)["resumed_from_step"] == 0
+        read_run(run_path(res, sp.suite, sp.run_id))
+
+
+def _hold_lock(path):
+    """A process that holds ``path`` (flock) until killed; returns it once the lock is held."""
+    code = ("import fcntl, sys, time; f = open(sys.argv[1], 'a'); fcntl.flock(f, fcntl.LOCK_EX); "
+            "print('held', flush=True); time.sleep(600)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    proc = subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+@pytest.mark.slow
+def test_a_run_held_by_a_live_process_is_skipped_and_a_dead_holders_lock_is_taken_over(tmp_path):
+    suite, res = _suite_file(tmp_path, seeds=1), tmp_path / "res"
+    (spec,) = load_suite(str(suite)).specs
+    holder = _hold_lock(Path(str(run_lock_path(res, spec)) + ".lock"))
+    write_manifest(res, spec.suite, spec.run_id, {"run_id": spec.run_id, "status": "running",
+                                                  "host": socket.gethostname(), "pid": holder.pid})
+    args = ["run", "suite", str(suite), "--results", str(res), "--threads", "1"]
+    live = runner.invoke(app, args)
+    assert live.exit_code == 0 and "1 skipped (another process has them)" in live.output, live.output
+    assert run_state(res, spec).state == "running" and not run_path(res, spec.suite, spec.run_id).exists()
+
+    holder.kill()  # the holder dies: its lock is free, its manifest says running with a dead pid
+    holder.wait()
+    assert run_state(res, spec).state == "interrupted"
+    out = runner.invoke(app, args)
+    assert out.exit_code == 0 and "1 finished, 0 failed" in out.output, out.output
+    assert run_state(res, spec).state == "done"
+    read_run(run_path(res, spec.suite, spec.run_id))

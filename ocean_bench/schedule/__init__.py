@@ -103,20 +103,34 @@ def read_progress(root: Path, spec: RunSpec) -> dict | None:
         return None
 
 
+def run_lock_path(root: Path, spec: RunSpec) -> Path:
+    """The per-run lock (``<root>/<suite>/_locks/<run_id>.lock``) a process holds while it trains the run."""
+    return Path(root) / spec.suite / "_locks" / spec.run_id
+
+
 def execute(spec: RunSpec, root: str, threads: int) -> tuple[str, str, str | None]:
     """Run one spec in this process (a pool worker or a Ray task). Never raises: returns
-    (run_id, "done" | "failed", last error line). The manifest keeps the full error."""
+    (run_id, "done" | "failed" | "skipped", last error line or why it was skipped). The manifest keeps
+    the full error. The run is claimed with its lock first: a run another live process holds, or one
+    that is done by the time the lock is held, is skipped (so two suites on one folder train it once)."""
     import torch
 
+    from ocean_bench.locks import try_lock
     from ocean_bench.train import run
 
     torch.set_num_threads(max(1, threads))
     root_path = Path(root)
     try:
-        run(spec, root_path, ProgressWriter(progress_path(root_path, spec)))
-        return spec.run_id, "done", None
+        with try_lock(run_lock_path(root_path, spec)) as held:
+            if not held:
+                return spec.run_id, "skipped", "another process is training it"
+            if run_state(root_path, spec).state == "done":
+                return spec.run_id, "skipped", "another process has finished it"
+            try:
+                run(spec, root_path, ProgressWriter(progress_path(root_path, spec)))
+                return spec.run_id, "done", None
+            finally:
+                progress_path(root_path, spec).unlink(missing_ok=True)
     except Exception as exc:  # one failed run must not stop the others
         line = f"{type(exc).__name__}: {exc}".strip().splitlines()
         return spec.run_id, "failed", (line[-1] if line else traceback.format_exc(limit=1))
-    finally:
-        progress_path(root_path, spec).unlink(missing_ok=True)

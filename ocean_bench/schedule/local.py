@@ -21,9 +21,10 @@ def threads_per_worker(workers: int) -> int:
 def run_local(specs: list[RunSpec], root: Path, workers: int = 1, threads: int | None = None,
               on_event: Callable[[str, RunSpec, str | None], None] | None = None,
               poll: Callable[[], None] | None = None) -> dict[str, str]:
-    """Run ``specs`` (already filtered to the ones not done) and return run_id -> "done" | "failed".
+    """Run ``specs`` (already filtered to the ones not done) and return run_id -> "done" | "failed" | "skipped"
+    (another process holds the run, or finished it meanwhile).
 
-    ``on_event(kind, spec, error)`` is called with kind "start" | "done" | "failed"; ``poll()``
+    ``on_event(kind, spec, error)`` is called with kind "start" | "done" | "failed" | "skipped"; ``poll()``
     about twice a second while runs are in flight (for live progress). ``threads``: torch threads per
     run (default: cores / workers). A worker that dies
     (killed, out of memory) fails only the run it was working on; the pool is rebuilt for the rest."""

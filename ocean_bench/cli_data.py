@@ -142,6 +142,7 @@ def data_info(
     task: str = typer.Argument(..., help="D4RL task name, e.g. hopper-medium-replay-v2."),
     source: str = typer.Option("auto", help="builtin | d4rl | minari | auto."),
     size: int = typer.Option(None, help="Transitions of the built-in dataset (default: the full size)."),
+    rebuild: bool = typer.Option(False, "--rebuild", help="Generate an unreadable cached built-in set again."),
 ) -> None:
     """Load one dataset and print its fields, shapes, fingerprint, episodes and returns."""
     from ocean_bench.config import DataSpec
@@ -151,7 +152,7 @@ def data_info(
 
     try:
         info = get_task(task)
-        ds = load_dataset(DataSpec(task=task, source=source, size=size))
+        ds = load_dataset(DataSpec(task=task, source=source, size=size), rebuild=rebuild)
     except OceanBenchError as exc:
         _fail(exc)
     console.print(f"[bold]{task}[/]  source={ds.source}  fingerprint={ds.fingerprint}", highlight=False)
@@ -231,6 +232,7 @@ def data_generate(
         False, "--record-fingerprint",
         help="Maintainers: store each dataset's fingerprint in the shipped record (behaviour/fingerprints.json), "
              "which later generations are checked against."),
+    rebuild: bool = typer.Option(False, "--rebuild", help="Generate an unreadable cached set again."),
 ) -> None:
     """Generate (or find in the cache) built-in datasets and print each one's measured normalized score
     and fingerprint, and whether that fingerprint is the recorded one."""
@@ -262,7 +264,7 @@ def data_generate(
             total = size or (1_000_000 if info.kind == "random" else default_size(name))
             bar, advance = _step_progress(total, name)
             with bar:
-                ds = load_builtin(name, size, seed, progress=advance)
+                ds = load_builtin(name, size, seed, progress=advance, rebuild=rebuild)
             if record_fingerprint:
                 builtin.record_fingerprint(path, ds)
             status = builtin.FINGERPRINT_STATUS[builtin.fingerprint_matches(path, ds)]

@@ -160,7 +160,7 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     gen = torch.Generator(device=dev).manual_seed(spec.seed)
 
     report("data", 0, 1)
-    ds = load_dataset(spec.data)
+    ds = load_dataset(spec.data, rebuild=True)  # an unreadable cache file is generated again, under its lock
     report("data", 1, 1)
 
     model_seed = 0 if spec.dynamics.share_across_seeds else spec.seed

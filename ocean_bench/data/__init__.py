@@ -10,13 +10,14 @@ from ocean_bench import OceanBenchError
 SOURCES = ("builtin", "d4rl", "minari", "auto")
 
 
-def load_dataset(spec, progress=None):
+def load_dataset(spec, progress=None, rebuild: bool = False):
     """The dataset a :class:`~ocean_bench.config.DataSpec` names. ``size`` and ``seed`` apply to built-in
-    data only; a D4RL file or a Minari dataset is read whole."""
+    data only; a D4RL file or a Minari dataset is read whole. ``rebuild``: an unreadable built-in cache
+    file is generated again instead of refused."""
     from ocean_bench.data.builtin import load_builtin
 
     if spec.source == "builtin":
-        return load_builtin(spec.task, spec.size, spec.seed, progress=progress)
+        return load_builtin(spec.task, spec.size, spec.seed, progress=progress, rebuild=rebuild)
     if spec.source == "d4rl":
         from ocean_bench.data.d4rl import load_d4rl
 
@@ -28,7 +29,7 @@ def load_dataset(spec, progress=None):
     if spec.source == "auto":
         from dataclasses import replace
 
-        return load_dataset(replace(spec, source=resolve_auto(spec.task)), progress=progress)
+        return load_dataset(replace(spec, source=resolve_auto(spec.task)), progress=progress, rebuild=rebuild)
     raise OceanBenchError(f"unknown data source {spec.source!r}; valid: {', '.join(SOURCES)}")
 
 

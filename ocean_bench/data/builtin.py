@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ocean_bench import OceanBenchError
-from ocean_bench.data.dataset import Dataset, cache_dir
+from ocean_bench.data.dataset import Dataset, cache_dir, read_cache
 from ocean_bench.data.tasks import BUILTIN_KINDS, get_task
 from ocean_bench.locks import file_lock
 
@@ -148,22 +148,23 @@ def check_fingerprint(path: Path, ds: Dataset) -> bool | None:
     return False
 
 
-def load_builtin(task: str, size: int | None = None, seed: int = 0, progress=None) -> Dataset:
+def load_builtin(task: str, size: int | None = None, seed: int = 0, progress=None,
+                 rebuild: bool = False) -> Dataset:
     """The built-in dataset for ``task`` with ``size`` transitions (None: the full size), from cache
     or generated; a generated one is checked against the recorded fingerprint (:func:`check_fingerprint`).
-    medium-expert of ``size`` is medium of ``size // 2`` then expert of the rest."""
+    medium-expert of ``size`` is medium of ``size // 2`` then expert of the rest. An unreadable cache
+    file is a one-line error, or with ``rebuild`` moved aside and generated again (:func:`read_cache`)."""
     info = get_task(task)
     path = builtin_path(task, size, seed)
     with file_lock(path):  # concurrent runs wait for the first to generate it
         if path.exists():
-            try:
-                return Dataset.load_npz(path, task, "builtin")
-            except (OSError, ValueError, KeyError) as exc:
-                raise OceanBenchError(f"cached dataset {path} is unreadable ({exc}); delete it to regenerate") from exc
+            ds = read_cache(path, lambda p: Dataset.load_npz(p, task, "builtin"), rebuild)
+            if ds is not None:
+                return ds
         if info.kind == "random":
             ds = generate_random(task, size or DEFAULT_SIZE, seed, progress=progress)
         elif info.kind == "medium-expert":
-            ds = medium_expert(task, size, seed, progress)
+            ds = medium_expert(task, size, seed, progress, rebuild)
         else:
             from ocean_bench.data.policy_data import generate_policy_data
 
@@ -177,14 +178,14 @@ def load_builtin(task: str, size: int | None = None, seed: int = 0, progress=Non
     return ds
 
 
-def medium_expert(task: str, size: int | None = None, seed: int = 0, progress=None) -> Dataset:
+def medium_expert(task: str, size: int | None = None, seed: int = 0, progress=None, rebuild: bool = False) -> Dataset:
     """medium-expert = medium (``size // 2`` transitions, default 1M) followed by expert (the rest)."""
     from ocean_bench.data.dataset import FIELDS
     from ocean_bench.data.policy_data import DEFAULT_SIZE as POLICY_SIZE
 
     info = get_task(task)
     total = size or 2 * POLICY_SIZE
-    med = load_builtin(f"{info.env}-medium-v2", total // 2, seed, progress=progress)
-    exp = load_builtin(f"{info.env}-expert-v2", total - total // 2, seed, progress=progress)
+    med = load_builtin(f"{info.env}-medium-v2", total // 2, seed, progress=progress, rebuild=rebuild)
+    exp = load_builtin(f"{info.env}-expert-v2", total - total // 2, seed, progress=progress, rebuild=rebuild)
     arrays = {k: np.concatenate([getattr(med, k), getattr(exp, k)]) for k in FIELDS}
     return Dataset(task, "builtin", **arrays, meta={"seed": seed, "size": total, "recipe": "medium + expert"})

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ocean_bench import OceanBenchError
+
 FIELDS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
 
 
@@ -18,6 +20,32 @@ def cache_dir() -> Path:
         return Path(os.environ["OCEAN_BENCH_CACHE"]).expanduser()
     base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
     return Path(base) / "ocean-bench"
+
+
+class CacheUnreadable(OceanBenchError):
+    """A cache file (a dataset, a dynamics model) that cannot be read; one line naming it."""
+
+
+def read_cache(path: Path, load, rebuild: bool = False):
+    """``load(path)`` of a cache file, the one way every cache file is read. Any read error (torn, 0 bytes,
+    foreign, another shape) raises :class:`CacheUnreadable` naming the file, or with ``rebuild`` moves the
+    file to ``<name>.unreadable`` (kept, not deleted), says so on stderr and returns None: the caller,
+    which holds the file's lock, then builds it again."""
+    import sys
+
+    try:
+        return load(path)
+    except Exception as exc:  # numpy, zipfile, pickle and torch raise many types; all mean "unreadable"
+        text = str(exc).strip().splitlines()
+        reason = f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+        if not rebuild:
+            raise CacheUnreadable(f"cache file {path} is unreadable ({reason}); delete it or rerun with "
+                                  f"--rebuild") from None
+    aside = path.with_name(path.name + ".unreadable")
+    os.replace(path, aside)
+    print(f"warning: cache file {path} is unreadable ({reason}); moved to {aside.name}, building it again",
+          file=sys.stderr)
+    return None
 
 
 @dataclass

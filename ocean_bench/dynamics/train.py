@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from dataclasses import asdict
 from pathlib import Path
 
 import torch
 
+from ocean_bench import OceanBenchError
 from ocean_bench.config import DynamicsConfig, drop_unchanged
-from ocean_bench.data.dataset import Dataset, cache_dir
+from ocean_bench.data.dataset import Dataset, cache_dir, read_cache
 from ocean_bench.dynamics.ensemble import EnsembleDynamics
 from ocean_bench.locks import file_lock
 
@@ -141,15 +143,20 @@ def load_ensemble(path: Path, obs_dim: int, act_dim: int, cfg: DynamicsConfig,
 
 def get_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, act_dim: int,
                  device: str = "cpu", progress=None) -> tuple[EnsembleDynamics, dict]:
-    """The cached ensemble for (dataset fingerprint, cfg, seed), trained and cached if absent."""
+    """The cached ensemble for (dataset fingerprint, cfg, seed), trained and cached if absent or unreadable
+    (the unreadable file is moved aside); a model with a non-finite holdout error is refused, never cached."""
     key = dynamics_cache_key(ds.fingerprint, cfg, seed)
     path = cache_dir() / "dynamics" / f"{ds.task}-{key}.pt"
     with file_lock(path):  # concurrent runs of one task wait for the first to train it
         if path.exists():
-            model, record = load_ensemble(path, obs_dim, act_dim, cfg, device)
-            record["cached"] = True
-            return model, record
+            cached = read_cache(path, lambda p: load_ensemble(p, obs_dim, act_dim, cfg, device), rebuild=True)
+            if cached is not None:
+                cached[1]["cached"] = True
+                return cached
         model, record = train_ensemble(ds, cfg, seed, obs_dim, act_dim, device, progress)
+        if not all(math.isfinite(v) for v in record["holdout_mse"]):
+            raise OceanBenchError(f"the dynamics model of {ds.task} has a non-finite holdout error "
+                                  f"({record['holdout_mse']}); not cached: check the dataset")
         save_ensemble(model, record, path)
     record["cached"] = False
     record["cache_key"] = key

@@ -161,6 +161,8 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
 
     report("data", 0, 1)
     ds = load_dataset(spec.data, rebuild=True)  # an unreadable cache file is generated again, under its lock
+    # the dynamics holdout needs >= 1 row and so does its training split
+    ds.check_trainable(math.ceil(1 / spec.dynamics.holdout_ratio) + 1)
     report("data", 1, 1)
 
     model_seed = 0 if spec.dynamics.share_across_seeds else spec.seed

@@ -5,6 +5,7 @@ import os
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import torch
@@ -197,3 +198,69 @@ def test_suite_path_with_brackets_is_printed_as_it_is(tmp_path, name):
 def test_markup_in_a_message_is_printed_as_it_is(tmp_path):
     suite = _suite(tmp_path, "")
     _check(tmp_path, ["run", "suite", str(suite), "--dry-run"], ["needs at least one [[matrix]] block"])
+
+
+# --- class 5: data that are well-formed but empty or wrong -------------------------------------------
+def _d4rl_file(tmp_path, monkeypatch, change):
+    from h5_fixtures import d4rl_arrays, write_d4rl
+
+    from ocean_bench.data.d4rl import d4rl_path
+
+    monkeypatch.setenv("D4RL_DATASET_DIR", str(tmp_path / "d4rl"))
+    arrays = d4rl_arrays()
+    change(arrays)
+    return write_d4rl(d4rl_path("hopper-medium-replay-v2"), arrays)
+
+
+def _all_timeouts(a):
+    a["terminals"][:] = False
+    a["timeouts"][:] = True
+
+
+BAD_DATA = {
+    "every step a timeout": (_all_timeouts, ["no transitions"]),
+    "observations as strings": (lambda a: a.update(observations=a["observations"].astype("S8")),
+                                ["observations has dtype", "expected a float array"]),
+    "int rewards": (lambda a: a.update(rewards=a["rewards"].astype(np.int64)), ["rewards has dtype int64"]),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_DATA))
+def test_d4rl_data_that_cannot_train_are_refused_by_data_info(tmp_path, monkeypatch, case):
+    change, needles = BAD_DATA[case]
+    path = _d4rl_file(tmp_path, monkeypatch, change)
+    _check(tmp_path, ["data", "info", "hopper-medium-replay-v2", "--source", "d4rl"], [str(path), *needles])
+
+
+@pytest.mark.parametrize("case", ["actions x1000", "every step a timeout"])
+def test_a_run_on_unusable_data_fails_before_training_and_caches_nothing(tmp_path, monkeypatch, case):
+    change = {"actions x1000": lambda a: a.update(actions=a["actions"] * 1000),
+              "every step a timeout": _all_timeouts}[case]
+    _d4rl_file(tmp_path, monkeypatch, change)
+    cache = Path(os.environ["OCEAN_BENCH_CACHE"])
+    models = _snapshot(cache / "dynamics")
+    out = runner.invoke(app, ["run", "single", "--task", "hopper-medium-replay-v2", "--source", "d4rl",
+                              "--profile", "test", "--results", str(tmp_path / "res")])
+    err = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert out.exit_code == 2 and "Traceback" not in out.output, out.output
+    assert len(err) == 1 and err[0].startswith("error: ")
+    assert ("outside the tasks' bounds [-1, 1]" if case == "actions x1000" else "no transitions") in err[0]
+    assert _snapshot(cache / "dynamics") == models  # no model trained on the bad data
+    assert not list((tmp_path / "res").rglob("*.parquet"))  # the manifest records the failure, nothing else
+
+
+def test_too_few_transitions_are_refused_before_the_dynamics_model_trains(tmp_path):
+    from dataclasses import replace
+
+    from ocean_bench import OceanBenchError
+    from ocean_bench.config import DataSpec, RunSpec
+    from ocean_bench.profiles import apply_profile
+    from ocean_bench.train import run
+
+    spec = apply_profile(RunSpec(data=DataSpec(size=3)), "test")
+    spec = replace(spec, data=replace(spec.data, size=3))
+    cache = Path(os.environ["OCEAN_BENCH_CACHE"])
+    models = _snapshot(cache / "dynamics")
+    with pytest.raises(OceanBenchError, match="has 3 transitions; a run needs at least 6"):
+        run(spec, tmp_path / "res")
+    assert _snapshot(cache / "dynamics") == models

@@ -77,7 +77,7 @@ def test_sigkill_midway_then_rerun_resumes_without_repeating(tmp_path):
     assert not df.duplicated(["run_id", "step"]).any()
 
     st = runner.invoke(app, ["status", str(suite), "--results", str(res)])
-    assert st.exit_code == 0 and "2 done, 0 running, 0 interrupted, 0 failed, 0 missing" in st.output
+    assert st.exit_code == 0 and "2 done, 0 running, 0 interrupted, 0 failed, 0 damaged, 0 missing" in st.output
 
 
 def test_a_failing_run_does_not_stop_the_others(tmp_path, monkeypatch):

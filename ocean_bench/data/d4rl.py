@@ -118,6 +118,11 @@ def check_layout(f, path: Path, info: TaskInfo) -> int:
     for key in ("rewards", "terminals", "timeouts"):
         if f[key].shape not in ((n,), (n, 1)):
             raise _bad(path, f"shape mismatch: {key} has shape {f[key].shape}, expected ({n},)")
+    for key in present:
+        kinds = "f" if key in ("observations", "next_observations", "actions", "rewards") else "biuf"
+        if f[key].dtype.kind not in kinds:
+            want = "a float" if kinds == "f" else "a bool"
+            raise _bad(path, f"{key} has dtype {f[key].dtype}, expected {want} array")
     if n < 2:
         raise _bad(path, f"only {n} steps; need at least 2 to form a transition")
     return n
@@ -182,6 +187,8 @@ def read_d4rl(path: Path, task: str) -> Dataset:
     terminals = _flat(raw["terminals"]).astype(bool)
     timeouts = _flat(raw["timeouts"]).astype(bool)
     keep, out_timeouts = qlearning_index(terminals, timeouts)
+    if not len(keep):
+        raise _bad(path, f"no transitions: all {len(terminals)} steps are timeouts or the file's last step")
     obs = raw["observations"].astype(np.float32)
     nxt = raw["next_observations"][keep] if has_next else raw["observations"][keep + 1]
     meta.update({"file": str(path), "raw_steps": n, "skipped_timeout_steps": int(timeouts[: n - 1].sum()),
@@ -232,4 +239,6 @@ def summarize_d4rl(task: str, path: Path | None = None) -> DataSummary:
         except _READ_ERRORS as exc:
             raise _bad(path, f"unreadable data (truncated or corrupt HDF5: {exc})") from None
     keep, out_timeouts = qlearning_index(terminals, timeouts)
+    if not len(keep):
+        raise _bad(path, f"no transitions: all {len(terminals)} steps are timeouts or the file's last step")
     return DataSummary("d4rl", str(path), len(keep), episode_returns(rewards[keep], terminals[keep], out_timeouts))

@@ -74,6 +74,25 @@ class Dataset:
     def __len__(self) -> int:
         return len(self.observations)
 
+    #: actions may exceed every task's bounds [-1, 1] by this much (float rounding of stored data)
+    ACTION_SLACK = 1e-3
+
+    def check_trainable(self, min_transitions: int) -> None:
+        """One-line error unless a run can train on these data: at least ``min_transitions`` rows, float
+        and finite observations, actions, rewards and next observations, actions within [-1, 1]."""
+        where = f"dataset {self.task} ({self.source})"
+        if len(self) < min_transitions:
+            raise OceanBenchError(f"{where} has {len(self)} transitions; a run needs at least {min_transitions}")
+        for name in ("observations", "actions", "rewards", "next_observations"):
+            arr = getattr(self, name)
+            if arr.dtype.kind != "f":
+                raise OceanBenchError(f"{where}: {name} has dtype {arr.dtype}, expected a float array")
+            if not np.isfinite(arr).all():
+                raise OceanBenchError(f"{where}: {name} has NaN/inf values")
+        lo, hi = float(self.actions.min()), float(self.actions.max())
+        if lo < -1 - self.ACTION_SLACK or hi > 1 + self.ACTION_SLACK:
+            raise OceanBenchError(f"{where}: actions lie in [{lo:.4g}, {hi:.4g}], outside the tasks' bounds [-1, 1]")
+
     @property
     def fingerprint(self) -> str:
         """sha256 (first 16 hex digits) over all fields' bytes, in a fixed order."""

@@ -49,6 +49,22 @@ class RunDiverged(OceanBenchError):
     pass
 
 
+#: the summed losses are checked for NaN/inf every this many steps (one host sync each time, not one per
+#: step): a sum is non-finite as soon as one step's loss was, so a diverged run stops within this many steps
+FINITE_CHECK_EVERY = 100
+
+
+def _check_finite_losses(spec: RunSpec, step: int, loss_sum: dict) -> None:
+    keys = [k for k in LOSS_KEYS if k in loss_sum]
+    if not keys:
+        return
+    sums = torch.stack([torch.as_tensor(loss_sum[k], dtype=torch.float32) for k in keys])
+    finite = torch.isfinite(sums)
+    if not bool(finite.all()):
+        bad = [k for k, ok in zip(keys, finite.tolist()) if not ok]
+        raise RunDiverged(f"run {spec.run_id} diverged at step {step}: non-finite {', '.join(bad)}")
+
+
 def resolved_settings(spec: RunSpec) -> dict:
     """The values a spec leaves as None: per-task ones from OfflineRL-Kit's table
     (``rollout_length`` and the algorithm's coefficient) and per-algorithm loop defaults."""
@@ -225,6 +241,8 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
             if k in losses:
                 loss_sum[k] = loss_sum.get(k, 0.0) + losses[k]
         loss_n += 1
+        if step % FINITE_CHECK_EVERY == 0:
+            _check_finite_losses(spec, step, loss_sum)
         timing["update_s"] += time.perf_counter() - tu
         final = step == spec.total_steps
         if step % spec.eval_every == 0 or final:

@@ -159,3 +159,19 @@ def test_nan_divergence_is_a_clear_failure_and_keeps_other_results(tmp_path, mon
     man = read_manifest(tmp_path, "test", spec.run_id)
     assert man["status"] == "failed" and "diverged at step 100" in man["error"]
     assert pd.read_parquet(tmp_path)["run_id"].unique().tolist() == [ok["run_id"].iloc[0]]
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore:.*NaN value")
+def test_divergence_is_caught_within_100_steps_not_at_the_next_evaluation(tmp_path, monkeypatch):
+    from ocean_bench.agents.mopo import MOPO
+    from ocean_bench.train import FINITE_CHECK_EVERY, RunDiverged
+
+    updates = []
+    update = MOPO.update
+    monkeypatch.setattr(MOPO, "model_reward", lambda self, r, u: r * float("nan"))
+    monkeypatch.setattr(MOPO, "update", lambda self, batch: updates.append(1) or update(self, batch))
+    spec = RunSpec(**{**tiny_spec(seed=5).__dict__, "total_steps": 1000, "eval_every": 500})
+    with pytest.raises(RunDiverged, match=rf"diverged at step {FINITE_CHECK_EVERY}: non-finite .*critic_loss"):
+        run(spec, tmp_path)
+    assert len(updates) == FINITE_CHECK_EVERY  # stopped at the first check, 400 steps before the evaluation

@@ -215,3 +215,24 @@ def test_a_run_held_by_a_live_process_is_skipped_and_a_dead_holders_lock_is_take
     assert out.exit_code == 0 and "1 finished, 0 failed" in out.output, out.output
     assert run_state(res, spec).state == "done"
     read_run(run_path(res, spec.suite, spec.run_id))
+
+
+@pytest.mark.slow
+def test_a_failed_final_write_is_recorded_in_the_manifest(tmp_path, monkeypatch):
+    """The folders are writable when the run starts (checked), but the final Parquet write fails: the
+    run is not reported done, and its manifest says failed with the reason (not 'running' forever)."""
+    from test_end_to_end import tiny_spec
+
+    import ocean_bench.train as train
+    from ocean_bench.store import StoreWriteError
+
+    def refuse(root, suite, run_id, df):
+        raise StoreWriteError(f"cannot write {run_path(root, suite, run_id)} (No space left on device)")
+
+    monkeypatch.setattr(train, "write_run", refuse)
+    spec = tiny_spec(seed=7)
+    with pytest.raises(StoreWriteError, match="No space left"):
+        train.run(spec, tmp_path)
+    man = read_manifest(tmp_path, spec.suite, spec.run_id)
+    assert man["status"] == "failed" and "No space left on device" in man["error"]
+    assert run_state(tmp_path, spec).state == "failed" and not run_path(tmp_path, spec.suite, spec.run_id).exists()

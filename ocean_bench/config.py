@@ -70,10 +70,13 @@ def in_range(value: float, rule: str) -> bool:
 def check_range(name: str, value, rule: str) -> None:
     """One-line error naming the option, the value and the allowed range unless ``value`` is in it."""
     values = value if isinstance(value, tuple) else (value,)
+    if not values:
+        raise OceanBenchError(f"{name} needs at least one value, got ()")
     for v in values:
         if isinstance(v, int | float) and not isinstance(v, bool) and not in_range(v, rule):
-            what = f"must be {rule}" if rule[0] not in "[(" else f"must be in {rule}"
-            raise OceanBenchError(f"{name} {what}, got {value!r}" + (" (each value)" if values is value else ""))
+            what = (f"must be {rule}" if rule[0] not in "[(" else f"must be in {rule}") + (
+                " (each value)" if values is value else "")
+            raise OceanBenchError(f"{name} {what}, got {value!r}")
 
 
 def check_ranges(section: str | None, obj) -> None:
@@ -152,6 +155,9 @@ class DynamicsConfig:
         if self.num_elites > self.num_members:
             raise OceanBenchError(f"dynamics.num_elites ({self.num_elites}) must be <= dynamics.num_members "
                                   f"({self.num_members})")
+        if len(self.weight_decay) != len(self.hidden) + 1:
+            raise OceanBenchError(f"dynamics.weight_decay has {len(self.weight_decay)} values; it needs one per layer "
+                                  f"(len(dynamics.hidden) + 1 = {len(self.hidden) + 1})")
 
 
 @dataclass(frozen=True)

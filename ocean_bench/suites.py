@@ -301,7 +301,9 @@ def parse_seeds(text: str | None) -> list[int] | None:
     try:
         if "," in text:
             seeds = [int(t) for t in text.split(",") if t.strip()]
-            if not seeds or min(seeds) < 0:
+            if not seeds:
+                raise ValueError
+            if min(seeds) < 0:
                 raise OceanBenchError(f"--seeds: each seed must be >= 0, got {text!r}")
             return seeds
         n = int(text)

@@ -103,6 +103,9 @@ SUITE_VALUES = [
     ('[defaults.agent]\ngamma = 2\n', ["agent.gamma must be in [0, 1]", "2"]),
     ('[defaults.agent]\nhidden = [256, 0]\n', ["agent.hidden must be >= 1", "(256, 0)"]),
     ('[defaults.agent]\nreal_ratio = 1.5\n', ["agent.real_ratio must be in [0, 1]"]),
+    ('[defaults.agent]\nhidden = []\n', ["agent.hidden needs at least one value"]),
+    ('[defaults.dynamics]\nhidden = [200, 200]\n', ["dynamics.weight_decay has 5 values", "= 3"]),
+    ('[defaults.dynamics]\nweight_decay = [-1.0, 0, 0, 0, 0]\n', ["dynamics.weight_decay must be >= 0"]),
     ('[defaults.agent]\nactor_lr = 0\n', ["agent.actor_lr must be > 0"]),
     ('[defaults.rollout]\ndelta = -0.1\n', ["rollout.delta must be > 0"]),
     ('"rollout.n" = 0\n', ["rollout.n must be >= 1"]),
@@ -121,7 +124,8 @@ def test_suite_value_out_of_range_fails_at_dry_run(tmp_path, body, needles):
         _check(tmp_path, [*cmd, "--results", str(tmp_path / "res")], [str(suite), *needles])
 
 
-@pytest.mark.parametrize("seeds,needles", [("-1,-2", ["--seeds", "-1,-2", ">= 0"]), ("0", ["--seeds must be >= 1"])])
+@pytest.mark.parametrize("seeds,needles", [("-1,-2", ["--seeds", "-1,-2", ">= 0"]), ("0", ["--seeds must be >= 1"]),
+                                           (",,", ["--seeds expects N or a comma list"])])
 def test_cli_seeds_out_of_range(tmp_path, seeds, needles):
     suite = _suite(tmp_path, MATRIX)
     _check(tmp_path, ["run", "suite", str(suite), "--seeds", seeds, "--results", str(tmp_path / "res")], needles)
@@ -264,3 +268,15 @@ def test_too_few_transitions_are_refused_before_the_dynamics_model_trains(tmp_pa
     with pytest.raises(OceanBenchError, match="has 3 transitions; a run needs at least 6"):
         run(spec, tmp_path / "res")
     assert _snapshot(cache / "dynamics") == models
+
+
+def test_every_range_names_a_config_field():
+    """RANGES keys are ``section.field`` of the config dataclasses (a renamed field cannot go unchecked)."""
+    from dataclasses import fields
+
+    from ocean_bench.config import RANGES, RunSpec
+    from ocean_bench.suites import SECTIONS
+
+    for key in RANGES:
+        section, _, name = key.rpartition(".")
+        assert name in {f.name for f in fields(SECTIONS[section] if section else RunSpec)}, key

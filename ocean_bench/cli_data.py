@@ -37,18 +37,20 @@ def _fail(exc: Exception) -> None:
 
 def _builtin_summaries(task: str) -> list:
     """Summaries of the built-in datasets already cached for ``task`` (never generates)."""
-    from ocean_bench.data.dataset import cache_dir
+    from ocean_bench.data.dataset import CacheUnreadable, cache_dir, read_cache
     from ocean_bench.data.summary import DataSummary, episode_returns
+
+    def summary(path: Path) -> DataSummary:
+        with np.load(path, allow_pickle=False) as z:
+            rewards, terminals, timeouts = z["rewards"], z["terminals"], z["timeouts"]
+        return DataSummary("builtin", str(path), len(rewards), episode_returns(rewards, terminals, timeouts))
 
     out = []
     for path in sorted((cache_dir() / "datasets").glob(f"builtin-{task}-n*-s*.npz")):
         try:
-            with np.load(path, allow_pickle=False) as z:
-                rewards, terminals, timeouts = z["rewards"], z["terminals"], z["timeouts"]
-        except (OSError, ValueError, KeyError) as exc:
-            out.append(OceanBenchError(f"{path}: unreadable cached dataset ({exc})"))
-            continue
-        out.append(DataSummary("builtin", str(path), len(rewards), episode_returns(rewards, terminals, timeouts)))
+            out.append(read_cache(path, summary))
+        except CacheUnreadable as exc:
+            out.append(exc)
     return out
 
 

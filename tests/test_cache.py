@@ -95,3 +95,11 @@ def test_a_model_with_non_finite_holdout_error_is_never_cached():
     with pytest.raises(OceanBenchError, match="non-finite holdout error"):
         get_ensemble(ds, cfg, 0, 3, 2)
     assert not _model_path(ds, cfg).exists()
+
+
+@pytest.mark.parametrize("damaged_cache_file", ["0 bytes", "cut in half"], indirect=True)
+def test_data_list_shows_an_unreadable_cache_file_and_goes_on(damaged_cache_file):
+    out = runner.invoke(app, ["data", "list"])
+    assert out.exit_code == 0 and "Traceback" not in out.output, out.output
+    assert f"cache file {damaged_cache_file} is unreadable" in out.stderr
+    assert "unreadable" in out.stdout

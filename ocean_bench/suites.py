@@ -183,6 +183,10 @@ def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] |
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise OceanBenchError(f"suite file {path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise OceanBenchError(f"suite file {path}: not valid TOML: not UTF-8 text") from None
+    except OSError as exc:
+        raise OceanBenchError(f"suite file {path}: cannot be read ({exc.strerror or type(exc).__name__})") from None
     for key in raw:
         if key not in TOP_KEYS:
             chk.fail(key, f"unknown top-level key; allowed: {', '.join(TOP_KEYS)}")

@@ -280,3 +280,15 @@ def test_every_range_names_a_config_field():
     for key in RANGES:
         section, _, name = key.rpartition(".")
         assert name in {f.name for f in fields(SECTIONS[section] if section else RunSpec)}, key
+
+
+@pytest.mark.parametrize("content", [b"\xff\xfe\x00 not text", b"[[matrix]\n"], ids=["not UTF-8", "not TOML"])
+def test_a_suite_file_that_is_not_toml_text(tmp_path, content):
+    suite = tmp_path / "bin.toml"
+    suite.write_bytes(content)
+    _check(tmp_path, ["run", "suite", str(suite), "--dry-run"], [str(suite), "not valid TOML"])
+
+
+def test_a_folder_named_like_a_suite_file(tmp_path):
+    (tmp_path / "dir.toml").mkdir()
+    _check(tmp_path, ["run", "suite", str(tmp_path / "dir.toml"), "--dry-run"], ["dir.toml", "cannot be read"])

@@ -107,6 +107,9 @@ def read_run(path: Path) -> pd.DataFrame:
         raise DamagedRun(f"run file {path} is unreadable ({_reason(exc)})") from None
     if "final" not in df.columns or not df["final"].astype(bool).any():
         raise DamagedRun(f"run file {path} is damaged (no final evaluation row)")
+    ids = sorted(map(str, set(df["run_id"]))) if "run_id" in df.columns else [Path(path).stem]
+    if ids != [Path(path).stem]:
+        raise DamagedRun(f"run file {path} is damaged (it holds rows of {', '.join(ids)})")
     return df
 
 

@@ -236,3 +236,15 @@ def test_a_failed_final_write_is_recorded_in_the_manifest(tmp_path, monkeypatch)
     man = read_manifest(tmp_path, spec.suite, spec.run_id)
     assert man["status"] == "failed" and "No space left on device" in man["error"]
     assert run_state(tmp_path, spec).state == "failed" and not run_path(tmp_path, spec.suite, spec.run_id).exists()
+
+
+def test_a_run_file_holding_another_runs_rows_is_damaged(tmp_path):
+    from report_fixtures import write_synthetic_run
+
+    rid = write_synthetic_run(tmp_path, "s", "hopper-random-v2", "mopo", "mbpo", 0, [1.0, 2.0])
+    src = run_path(tmp_path, "s", rid)
+    read_run(src)
+    copy = src.with_name("hopper-random-mopo-mbpo-s1-000000000000.parquet")
+    shutil.copy(src, copy)
+    with pytest.raises(DamagedRun, match=f"holds rows of {rid}"):
+        read_run(copy)

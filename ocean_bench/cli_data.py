@@ -37,18 +37,20 @@ def _fail(exc: Exception) -> None:
 
 def _builtin_summaries(task: str) -> list:
     """Summaries of the built-in datasets already cached for ``task`` (never generates)."""
-    from ocean_bench.data.dataset import cache_dir
+    from ocean_bench.data.dataset import CacheUnreadable, cache_dir, read_cache
     from ocean_bench.data.summary import DataSummary, episode_returns
+
+    def summary(path: Path) -> DataSummary:
+        with np.load(path, allow_pickle=False) as z:
+            rewards, terminals, timeouts = z["rewards"], z["terminals"], z["timeouts"]
+        return DataSummary("builtin", str(path), len(rewards), episode_returns(rewards, terminals, timeouts))
 
     out = []
     for path in sorted((cache_dir() / "datasets").glob(f"builtin-{task}-n*-s*.npz")):
         try:
-            with np.load(path, allow_pickle=False) as z:
-                rewards, terminals, timeouts = z["rewards"], z["terminals"], z["timeouts"]
-        except (OSError, ValueError, KeyError) as exc:
-            out.append(OceanBenchError(f"{path}: unreadable cached dataset ({exc})"))
-            continue
-        out.append(DataSummary("builtin", str(path), len(rewards), episode_returns(rewards, terminals, timeouts)))
+            out.append(read_cache(path, summary))
+        except CacheUnreadable as exc:
+            out.append(exc)
     return out
 
 
@@ -142,6 +144,7 @@ def data_info(
     task: str = typer.Argument(..., help="D4RL task name, e.g. hopper-medium-replay-v2."),
     source: str = typer.Option("auto", help="builtin | d4rl | minari | auto."),
     size: int = typer.Option(None, help="Transitions of the built-in dataset (default: the full size)."),
+    rebuild: bool = typer.Option(False, "--rebuild", help="Generate an unreadable cached built-in set again."),
 ) -> None:
     """Load one dataset and print its fields, shapes, fingerprint, episodes and returns."""
     from ocean_bench.config import DataSpec
@@ -151,7 +154,7 @@ def data_info(
 
     try:
         info = get_task(task)
-        ds = load_dataset(DataSpec(task=task, source=source, size=size))
+        ds = load_dataset(DataSpec(task=task, source=source, size=size), rebuild=rebuild)
     except OceanBenchError as exc:
         _fail(exc)
     console.print(f"[bold]{task}[/]  source={ds.source}  fingerprint={ds.fingerprint}", highlight=False)
@@ -231,15 +234,19 @@ def data_generate(
         False, "--record-fingerprint",
         help="Maintainers: store each dataset's fingerprint in the shipped record (behaviour/fingerprints.json), "
              "which later generations are checked against."),
+    rebuild: bool = typer.Option(False, "--rebuild", help="Generate an unreadable cached set again."),
 ) -> None:
     """Generate (or find in the cache) built-in datasets and print each one's measured normalized score
     and fingerprint, and whether that fingerprint is the recorded one."""
+    from ocean_bench.config import RANGES, check_range
     from ocean_bench.data import builtin
     from ocean_bench.data.builtin import builtin_missing, builtin_path, load_builtin
     from ocean_bench.data.policy_data import default_size
     from ocean_bench.data.tasks import all_task_names, get_task
 
     try:
+        check_range("--size", size, RANGES["data.size"])
+        check_range("--seed", seed, RANGES["data.seed"])
         tasks = all_task_names() if task == "all" else [get_task(task).name]
     except OceanBenchError as exc:
         _fail(exc)
@@ -259,7 +266,7 @@ def data_generate(
             total = size or (1_000_000 if info.kind == "random" else default_size(name))
             bar, advance = _step_progress(total, name)
             with bar:
-                ds = load_builtin(name, size, seed, progress=advance)
+                ds = load_builtin(name, size, seed, progress=advance, rebuild=rebuild)
             if record_fingerprint:
                 builtin.record_fingerprint(path, ds)
             status = builtin.FINGERPRINT_STATUS[builtin.fingerprint_matches(path, ds)]

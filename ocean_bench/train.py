@@ -34,7 +34,7 @@ from ocean_bench.dynamics.train import get_ensemble
 from ocean_bench.envs import eval_env_spec, termination_fn
 from ocean_bench.evaluate import EnvPool, evaluate
 from ocean_bench.rollout import make_rollout
-from ocean_bench.store import write_manifest, write_run, write_samples
+from ocean_bench.store import StoreWriteError, check_writable, write_manifest, write_run, write_samples
 
 LOSS_KEYS = ("actor_loss", "critic_loss", "alpha", "q_mean")
 #: per-step diagnostics only some agents return (COMBO's conservative gap and its multiplier); NaN otherwise
@@ -49,6 +49,22 @@ class RunDiverged(OceanBenchError):
     pass
 
 
+#: the summed losses are checked for NaN/inf every this many steps (one host sync each time, not one per
+#: step): a sum is non-finite as soon as one step's loss was, so a diverged run stops within this many steps
+FINITE_CHECK_EVERY = 100
+
+
+def _check_finite_losses(spec: RunSpec, step: int, loss_sum: dict) -> None:
+    keys = [k for k in LOSS_KEYS if k in loss_sum]
+    if not keys:
+        return
+    sums = torch.stack([torch.as_tensor(loss_sum[k], dtype=torch.float32) for k in keys])
+    finite = torch.isfinite(sums)
+    if not bool(finite.all()):
+        bad = [k for k, ok in zip(keys, finite.tolist()) if not ok]
+        raise RunDiverged(f"run {spec.run_id} diverged at step {step}: non-finite {', '.join(bad)}")
+
+
 def resolved_settings(spec: RunSpec) -> dict:
     """The values a spec leaves as None: per-task ones from OfflineRL-Kit's table
     (``rollout_length`` and the algorithm's coefficient), per-algorithm loop and SAC defaults
@@ -59,13 +75,13 @@ def resolved_settings(spec: RunSpec) -> dict:
     dyn = resolve_dynamics(spec.dynamics, a.algo)
     settings["dynamics"] = {k: getattr(dyn, k) for k in ("lr", "holdout_ratio", "logvar_loss_coef", "patience")}
     if a.algo == "mopo":
-        settings["rollout_length"] = a.rollout_length or hp.mopo_rollout_length
+        settings["rollout_length"] = a.rollout_length if a.rollout_length is not None else hp.mopo_rollout_length
         settings["penalty_coef"] = a.penalty_coef if a.penalty_coef is not None else hp.mopo_penalty_coef
     if a.algo == "combo":
-        settings["rollout_length"] = a.rollout_length or hp.combo_rollout_length
+        settings["rollout_length"] = a.rollout_length if a.rollout_length is not None else hp.combo_rollout_length
         settings["cql_weight"] = a.cql_weight if a.cql_weight is not None else hp.combo_cql_weight
     if a.algo == "rambo":
-        settings["rollout_length"] = a.rollout_length or hp.rambo_rollout_length
+        settings["rollout_length"] = a.rollout_length if a.rollout_length is not None else hp.rambo_rollout_length
         settings["adv_weight"] = a.adv_weight if a.adv_weight is not None else hp.rambo_adv_weight
     return settings
 
@@ -104,19 +120,23 @@ def run(spec: RunSpec, results_root: Path, progress: Callable[[str, int, int], N
     Resumes from ``<root>/<suite>/_checkpoints/<run_id>.pt`` when an earlier attempt left one (the
     numbers are then the same as without the interruption). ``progress(phase, done, total)`` is
     called as work advances (phase: data, dynamics, train)."""
+    check_writable(results_root, spec.suite)
     manifest = base_manifest(spec)
     manifest["pid"] = os.getpid()
     write_manifest(results_root, spec.suite, spec.run_id, manifest)
     ckpt = checkpoint_path(results_root, spec)
     try:
         df, extra = _train(spec, progress, ckpt)
+        samples = extra.pop("samples")
+        write_samples(results_root, spec.suite, spec.run_id, samples)
+        write_run(results_root, spec.suite, spec.run_id, df)  # the Parquet first, then the manifest says done
     except BaseException as exc:
         manifest.update(status="failed", error=f"{type(exc).__name__}: {exc}", finished=time.time())
-        write_manifest(results_root, spec.suite, spec.run_id, manifest)
+        try:
+            write_manifest(results_root, spec.suite, spec.run_id, manifest)
+        except StoreWriteError:
+            pass  # the first error is the one to see; the manifest stays "running" (then "interrupted")
         raise
-    samples = extra.pop("samples")
-    write_samples(results_root, spec.suite, spec.run_id, samples)
-    write_run(results_root, spec.suite, spec.run_id, df)
     manifest.update(status="done", finished=time.time(), **extra)
     write_manifest(results_root, spec.suite, spec.run_id, manifest)
     ckpt.unlink(missing_ok=True)
@@ -157,7 +177,9 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     gen = torch.Generator(device=dev).manual_seed(spec.seed)
 
     report("data", 0, 1)
-    ds = load_dataset(spec.data)
+    ds = load_dataset(spec.data, rebuild=True)  # an unreadable cache file is generated again, under its lock
+    # the dynamics holdout needs >= 1 row and so does its training split
+    ds.check_trainable(math.ceil(1 / resolve_dynamics(spec.dynamics, spec.agent.algo).holdout_ratio) + 1)
     eval_env = eval_env_spec(task.name, ds.source, ds.meta.get("env_spec"))  # the env that made the data
     report("data", 1, 1)
 
@@ -228,6 +250,8 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
             if k in losses:
                 loss_sum[k] = loss_sum.get(k, 0.0) + losses[k]
         loss_n += 1
+        if step % FINITE_CHECK_EVERY == 0:
+            _check_finite_losses(spec, step, loss_sum)
         timing["update_s"] += time.perf_counter() - tu
         final = step == spec.total_steps
         tail = in_tail(spec, step)

@@ -256,7 +256,7 @@ def test_exploration_noise_is_centred_where_the_config_says(strategy, centre, ex
 def test_ocean_sample_centre_draws_a_fresh_policy_sample_per_exploration_action():
     from ocean_bench.rollout.ocean import OceanRollout
 
-    roll = OceanRollout(RolloutConfig(strategy="ocean", n=4, delta=0.0), 1)
+    roll = OceanRollout(RolloutConfig(strategy="ocean", n=4), 1)
     calls = []
 
     def policy(obs, generator=None):

@@ -13,6 +13,8 @@ from importlib import resources
 from ocean_bench import OceanBenchError
 
 ENVS = ("halfcheetah", "hopper", "walker2d")
+#: where a task's data can come from (``auto``: D4RL if present, else Minari, else built-in)
+SOURCES = ("builtin", "d4rl", "minari", "auto")
 DATASET_KINDS = ("random", "medium", "medium-replay", "medium-expert", "expert")
 #: Kinds the built-in generator produces. random needs nothing; the others need the env's shipped
 #: behaviour snapshots (``ocean_bench/behaviour/<env>/``, see :func:`ocean_bench.data.builtin.builtin_missing`).

@@ -11,9 +11,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ocean_bench.config import RunSpec
-from ocean_bench.store import read_manifest, run_path
+from ocean_bench.store import DamagedRun, read_manifest, read_run, run_path
 
-STATES = ("done", "running", "interrupted", "failed", "missing")
+STATES = ("done", "running", "interrupted", "failed", "damaged", "missing")
 
 
 @dataclass(frozen=True)
@@ -39,24 +39,39 @@ def _pid_alive(pid: int) -> bool:
 
 
 def run_state(root: Path, spec: RunSpec) -> RunState:
-    """done: Parquet written; running: a live process on this host (or another host) works on it;
-    interrupted: its process on this host is gone (it will resume from its checkpoint);
-    failed: it raised (the error's last line is kept); missing: never started."""
-    man = read_manifest(root, spec.suite, spec.run_id)
-    if run_path(root, spec.suite, spec.run_id).exists() and (man is None or man.get("status") == "done"):
-        return RunState(spec.run_id, "done")
+    """done: a readable Parquet with a final row and a manifest that says done; running: a live process
+    on this host (or another host) works on it; interrupted: its process on this host is gone (it will
+    resume from its checkpoint); failed: it raised (the error's last line is kept); damaged: a file of
+    it cannot be read, or says done without the other (the reason is kept; ``run suite`` moves the
+    files aside and trains it again); missing: never started."""
+    parquet = run_path(root, spec.suite, spec.run_id)
+    try:
+        man = read_manifest(root, spec.suite, spec.run_id)
+    except DamagedRun as exc:
+        return RunState(spec.run_id, "damaged", str(exc))
     if man is None:
+        if parquet.exists():
+            return RunState(spec.run_id, "damaged", f"run file {parquet} has no manifest")
         return RunState(spec.run_id, "missing")
     status = man.get("status")
+    if status == "done":
+        if not parquet.exists():
+            return RunState(spec.run_id, "damaged", f"manifest says done but {parquet} does not exist")
+        try:
+            read_run(parquet)
+        except DamagedRun as exc:
+            return RunState(spec.run_id, "damaged", str(exc))
+        return RunState(spec.run_id, "done")
     if status == "failed":
         err = (man.get("error") or "").strip().splitlines()
         return RunState(spec.run_id, "failed", err[-1] if err else "unknown error")
     if status == "running":
         same_host = man.get("host") == socket.gethostname()
-        if same_host and man.get("pid") and not _pid_alive(int(man["pid"])):
+        pid = man.get("pid")
+        if same_host and isinstance(pid, int) and not _pid_alive(pid):
             return RunState(spec.run_id, "interrupted")
         return RunState(spec.run_id, "running")
-    return RunState(spec.run_id, "missing")
+    return RunState(spec.run_id, "damaged", f"manifest of {spec.run_id} has an unknown status {status!r}")
 
 
 def progress_path(root: Path, spec: RunSpec) -> Path:
@@ -88,20 +103,34 @@ def read_progress(root: Path, spec: RunSpec) -> dict | None:
         return None
 
 
+def run_lock_path(root: Path, spec: RunSpec) -> Path:
+    """The per-run lock (``<root>/<suite>/_locks/<run_id>.lock``) a process holds while it trains the run."""
+    return Path(root) / spec.suite / "_locks" / spec.run_id
+
+
 def execute(spec: RunSpec, root: str, threads: int) -> tuple[str, str, str | None]:
     """Run one spec in this process (a pool worker or a Ray task). Never raises: returns
-    (run_id, "done" | "failed", last error line). The manifest keeps the full error."""
+    (run_id, "done" | "failed" | "skipped", last error line or why it was skipped). The manifest keeps
+    the full error. The run is claimed with its lock first: a run another live process holds, or one
+    that is done by the time the lock is held, is skipped (so two suites on one folder train it once)."""
     import torch
 
+    from ocean_bench.locks import try_lock
     from ocean_bench.train import run
 
     torch.set_num_threads(max(1, threads))
     root_path = Path(root)
     try:
-        run(spec, root_path, ProgressWriter(progress_path(root_path, spec)))
-        return spec.run_id, "done", None
+        with try_lock(run_lock_path(root_path, spec)) as held:
+            if not held:
+                return spec.run_id, "skipped", "another process is training it"
+            if run_state(root_path, spec).state == "done":
+                return spec.run_id, "skipped", "another process has finished it"
+            try:
+                run(spec, root_path, ProgressWriter(progress_path(root_path, spec)))
+                return spec.run_id, "done", None
+            finally:
+                progress_path(root_path, spec).unlink(missing_ok=True)
     except Exception as exc:  # one failed run must not stop the others
         line = f"{type(exc).__name__}: {exc}".strip().splitlines()
         return spec.run_id, "failed", (line[-1] if line else traceback.format_exc(limit=1))
-    finally:
-        progress_path(root_path, spec).unlink(missing_ok=True)

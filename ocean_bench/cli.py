@@ -245,7 +245,7 @@ def _print_matrix(s, specs) -> None:
 
     cells: dict[tuple, list] = {}
     for sp in specs:
-        cells.setdefault((sp.data.task, sp.agent.algo, sp.rollout.strategy, _cell_label(sp)), []).append(sp)
+        cells.setdefault((sp.data.task, sp.agent.algo, sp.rollout_name, _cell_label(sp)), []).append(sp)
     table = Table(title=f"{s.name}: {s.description} [{s.profile} profile]")
     for col in ("task", "algo", "rollout", "params", "seeds", "steps/run"):
         table.add_column(col)
@@ -258,6 +258,19 @@ def _print_matrix(s, specs) -> None:
     console.print(f"{len(specs)} runs, {total_steps:,} gradient steps; estimated {secs / 3600:.1f} CPU-hours "
                   f"on this machine (one run at a time; measured throughput, excluding data generation and "
                   f"dynamics training)")
+    from ocean_bench.config import MODEL_FREE
+
+    free = [sp for sp in specs if sp.agent.algo in MODEL_FREE]
+    if free:
+        for algo in sorted({sp.agent.algo for sp in free}):
+            group = [sp for sp in free if sp.agent.algo == algo]
+            console.print(f"  of which {algo} (model-free baseline): {len(group)} runs, "
+                          f"{sum(sp.total_steps for sp in group):,} gradient steps, "
+                          f"{sum(estimate_seconds(sp) for sp in group) / 3600:.1f} CPU-hours")
+        rest = [sp for sp in specs if sp.agent.algo not in MODEL_FREE]
+        if rest:
+                console.print(f"  model-based runs: {len(rest)} runs, "
+                          f"{sum(estimate_seconds(sp) for sp in rest) / 3600:.1f} CPU-hours")
 
 
 @app.command("status")
@@ -279,7 +292,7 @@ def status(
         _fail(exc)
     cells: dict[tuple, list] = {}
     for sp in specs:
-        cells.setdefault((sp.data.task, sp.agent.algo, sp.rollout.strategy, _cell_label(sp)), []).append(
+        cells.setdefault((sp.data.task, sp.agent.algo, sp.rollout_name, _cell_label(sp)), []).append(
             run_state(results, sp))
     table = Table(title=f"{s.name} [{s.profile} profile] in {results}")
     for col in ("task", "algo", "rollout", "params", *STATES, "last error"):
@@ -386,6 +399,9 @@ def bench(
               "sac_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
               "combo_steps_per_s": "COMBO update, steps/s",
               "combo_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
+              "cql_steps_per_s": "CQL update (model-free), steps/s",
+              "td3bc_steps_per_s": "TD3+BC update (model-free; actor every 2nd), steps/s",
+              "iql_steps_per_s": "IQL update (model-free), steps/s",
               "dynamics_steps_per_s": "dynamics training step (7 members), steps/s",
               "dynamics_bf16_steps_per_s": "  same, bf16 matmuls (opt-in: dynamics.precision)",
               "model_rows_per_s": "model step + uncertainty, rows/s (ours: 5 elites; OfflineRL-Kit: all 7)",

@@ -8,7 +8,11 @@ from dataclasses import asdict, dataclass, field, replace
 
 from ocean_bench import OceanBenchError
 
-ALGOS = ("mopo", "combo", "rambo")
+#: the model-based algorithms (dynamics ensemble, rollouts) and the model-free baselines of Table 1
+#: (trained by the same loop on the dataset alone: no ensemble, no rollouts, all-real batches)
+MODEL_BASED = ("mopo", "combo", "rambo")
+MODEL_FREE = ("cql", "td3bc", "iql")
+ALGOS = (*MODEL_BASED, *MODEL_FREE)
 #: per-algorithm defaults of the model-based loop (OfflineRL-Kit's), used where AgentConfig says None
 ALGO_DEFAULTS: dict[str, dict] = {
     # actor_lr_schedule: OfflineRL-Kit's run_mopo.py / run_combo.py anneal the actor's lr with
@@ -29,7 +33,22 @@ ALGO_DEFAULTS: dict[str, dict] = {
     "rambo": {"real_ratio": 0.5, "rollout_freq": 250, "actor_lr_schedule": "constant", "alpha_clamp": True,
               "model_retain_rollouts": 20, "alpha_lr": 3e-4, "target_entropy": -3.0,
               "update_order": "critic_first", "squash_eps": 1e-6},
+    # the model-free baselines (reference/SOURCES.md): every batch is real. CQL is SAC as OfflineRL-Kit's
+    # CQLPolicy (actor, alpha, critics; alpha unclamped, alpha lr 1e-4, no lr schedule: run_cql.py);
+    # TD3+BC and IQL use none of SAC's settings.
+    "cql": {"real_ratio": 1.0, "actor_lr_schedule": "constant", "alpha_clamp": False, "alpha_lr": 1e-4,
+            "target_entropy": None, "update_order": "actor_first", "squash_eps": 1e-6},
+    "td3bc": {"real_ratio": 1.0},
+    "iql": {"real_ratio": 1.0},
 }
+#: CQL's weight of the conservative term: OfflineRL-Kit's run_cql.py ("cql-weight=5.0 ... for all
+#: D4RL-Gym tasks"), used where ``AgentConfig.cql_weight`` is None
+CQL_WEIGHT = 5.0
+#: AgentConfig fields of the model-based loop: a model-free run refuses them (see
+#: :func:`model_options`), and profiles leave them out of its spec
+MODEL_AGENT_FIELDS = ("penalty_coef", "rollout_length", "rollout_freq", "rollout_batch_size",
+                      "model_retain_rollouts", "adv_weight", "adv_update_freq", "adv_steps", "adv_batch_size",
+                      "adv_rollout_length", "adv_lr", "bc_epochs", "bc_objective", "bc_batch_size", "bc_lr")
 #: plain SAC outside the model-based loop (the online behaviour-policy training): no schedule, no clamp
 SAC_DEFAULTS: dict = {"actor_lr_schedule": "constant", "alpha_clamp": False, "model_retain_rollouts": 5,
                       "alpha_lr": 1e-4, "target_entropy": None, "update_order": "actor_first",
@@ -58,7 +77,12 @@ PRECISIONS = ("fp32", "bf16")
 #: options added after run ids were first published, with the value that reproduces the runs made
 #: before they existed: at that value they stay out of the hashes, so old run ids and cached
 #: models stay valid. ``section.field`` -> value.
-HASHED_IF_CHANGED = {"dynamics.precision": "fp32", "agent.precision": "fp32"}
+HASHED_IF_CHANGED = {"dynamics.precision": "fp32", "agent.precision": "fp32",
+                     "agent.cql_hidden": (256, 256, 256), "agent.td3bc_alpha": 2.5, "agent.td3bc_actor_lr": 3e-4,
+                     "agent.policy_noise": 0.2, "agent.noise_clip": 0.5, "agent.policy_freq": 2,
+                     "agent.td3bc_normalize_states": True, "agent.iql_expectile": 0.7, "agent.iql_beta": 3.0,
+                     "agent.iql_adv_max": 100.0, "agent.iql_actor_lr": 3e-4, "agent.iql_value_lr": 3e-4,
+                     "agent.iql_reward_scaling": True}
 
 
 def check_precision(what: str, value: str) -> None:
@@ -208,8 +232,40 @@ class AgentConfig:
     #: with AMX at one thread: autocast; output layers, losses and Adam stay fp32)
     precision: str = "fp32"
 
+    # CQL (OfflineRL-Kit's run_cql.py): the COMBO settings above (cql_weight None: CQL_WEIGHT, R,
+    # T, cql_logsumexp, cql_lagrange, ...) on all-real batches, actor and critics of cql_hidden
+    cql_hidden: tuple[int, ...] = (256, 256, 256)
+
+    # TD3+BC (Fujimoto & Gu 2021; OfflineRL-Kit's run_td3bc.py): actor and critics of ``hidden``
+    #: alpha of lambda = alpha / mean|Q(s, pi(s))|
+    td3bc_alpha: float = 2.5
+    td3bc_actor_lr: float = 3e-4
+    #: target policy smoothing: noise N(0, policy_noise^2) clipped to +-noise_clip
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    #: actor and target updates every policy_freq critic steps
+    policy_freq: int = 2
+    #: states normalised by the dataset's mean and std (+ 1e-3)
+    td3bc_normalize_states: bool = True
+
+    # IQL (Kostrikov et al. 2022; OfflineRL-Kit's run_iql.py): actor, critics and value of ``hidden``
+    #: tau of the expectile loss of V
+    iql_expectile: float = 0.7
+    #: beta, the inverse temperature of the advantage weights exp(beta * (Q - V))
+    iql_beta: float = 3.0
+    #: the advantage weights are clipped to at most this
+    iql_adv_max: float = 100.0
+    iql_actor_lr: float = 3e-4
+    iql_value_lr: float = 3e-4
+    #: rewards scaled by 1000 / (max - min episode return of the dataset), as IQL for locomotion
+    iql_reward_scaling: bool = True
+
     def __post_init__(self) -> None:
         check_precision("agent precision", self.precision)
+        if self.policy_freq < 1:
+            raise OceanBenchError(f"policy_freq must be >= 1, got {self.policy_freq}")
+        if not 0.0 < self.iql_expectile < 1.0:
+            raise OceanBenchError(f"iql_expectile must be in (0, 1), got {self.iql_expectile}")
         check_choice("actor_lr_schedule", self.actor_lr_schedule, LR_SCHEDULES, none_ok=True)
         check_choice("bc_objective", self.bc_objective, ("mse", "nll"))
         check_choice("cql_logsumexp", self.cql_logsumexp, ("per_repeat", "all"))
@@ -299,6 +355,9 @@ class RunSpec:
     def __post_init__(self) -> None:
         if self.agent.algo not in ALGOS:
             raise OceanBenchError(f"unknown algo {self.agent.algo!r}; valid: {', '.join(ALGOS)}")
+        if self.agent.algo in MODEL_FREE and (bad := model_options(self)):
+            raise OceanBenchError(f"{self.agent.algo} is model-free (no dynamics model, no rollouts, all-real "
+                                  f"batches): it takes no {', '.join(bad)}; those are for {', '.join(MODEL_BASED)}")
         from ocean_bench.data.tasks import get_task
 
         get_task(self.data.task)
@@ -324,9 +383,26 @@ class RunSpec:
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
     @property
+    def rollout_name(self) -> str:
+        """The rollout strategy, or "none" for a model-free algorithm (which rolls nothing out)."""
+        return "none" if self.agent.algo in MODEL_FREE else self.rollout.strategy
+
+    @property
     def run_id(self) -> str:
         task = self.data.task.replace("-v2", "")
-        return f"{task}-{self.agent.algo}-{self.rollout.strategy}-s{self.seed}-{self.config_hash}"
+        return f"{task}-{self.agent.algo}-{self.rollout_name}-s{self.seed}-{self.config_hash}"
+
+
+def model_options(spec: RunSpec) -> list[str]:
+    """The model-based settings ``spec`` sets (``section.field=value``): rollout settings other than
+    the defaults, the model loop's agent fields that are None by default, a real ratio other than 1."""
+    default = RolloutConfig()
+    out = [f"rollout.{k}={v!r}" for k, v in asdict(spec.rollout).items() if getattr(default, k) != v]
+    out += [f"agent.{k}={getattr(spec.agent, k)!r}" for k in MODEL_AGENT_FIELDS
+            if AgentConfig.__dataclass_fields__[k].default is None and getattr(spec.agent, k) is not None]
+    if spec.agent.real_ratio not in (None, 1.0):
+        out.append(f"agent.real_ratio={spec.agent.real_ratio!r}")
+    return out
 
 
 def resolve_agent(cfg: AgentConfig) -> AgentConfig:

@@ -35,9 +35,12 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
                    ) -> dict[str, float]:
     """Walker2d sizes, batch 256: SAC and COMBO updates/s, dynamics training steps/s (7 members),
     model rows/s of one step with uncertainty (5 elites, 20,000 rows); each also with its opt-in
-    bf16 matmuls (``*_bf16``)."""
+    bf16 matmuls (``*_bf16``); and the model-free baselines' updates/s (CQL, TD3+BC, IQL; fp32)."""
     from ocean_bench.agents.combo import COMBO
+    from ocean_bench.agents.cql import CQL
+    from ocean_bench.agents.iql import IQL
     from ocean_bench.agents.sac import SAC
+    from ocean_bench.agents.td3bc import TD3BC
     from ocean_bench.config import AgentConfig, DynamicsConfig
     from ocean_bench.dynamics.ensemble import DynamicsModel, EnsembleDynamics
     from ocean_bench.dynamics.train import make_optimizer, train_step
@@ -53,6 +56,15 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
     combo = COMBO(AgentConfig(algo="combo"), obs_dim, act_dim, cql_weight=1.0, real_ratio=0.5, device=device)
     combo_bf16 = COMBO(AgentConfig(algo="combo", precision="bf16"), obs_dim, act_dim, cql_weight=1.0,
                        real_ratio=0.5, device=device)
+    cql = CQL(AgentConfig(algo="cql"), obs_dim, act_dim, cql_weight=5.0, device=device)
+    td3bc = TD3BC(AgentConfig(algo="td3bc"), obs_dim, act_dim, device)
+    iql = IQL(AgentConfig(algo="iql"), obs_dim, act_dim, device)
+    steps = iter(range(1, 1 << 62))
+
+    def td3bc_update():
+        td3bc.set_step(next(steps), 0)  # actor steps every policy_freq updates, as in training
+        return td3bc.update(batch)
+
     cfg = DynamicsConfig()
     ens = EnsembleDynamics(obs_dim, act_dim, cfg).to(device)
     opt = make_optimizer(ens)
@@ -71,6 +83,9 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
         "sac_bf16_steps_per_s": _rate(lambda: sac_bf16.update(batch), seconds, device),
         "combo_steps_per_s": _rate(lambda: combo.update(batch), seconds, device),
         "combo_bf16_steps_per_s": _rate(lambda: combo_bf16.update(batch), seconds, device),
+        "cql_steps_per_s": _rate(lambda: cql.update(batch), seconds, device),
+        "td3bc_steps_per_s": _rate(td3bc_update, seconds, device),
+        "iql_steps_per_s": _rate(lambda: iql.update(batch), seconds, device),
         "dynamics_steps_per_s": _rate(lambda: train_step(ens, opt, x, y), seconds, device),
         "dynamics_bf16_steps_per_s": _rate(lambda: train_step(ens_bf16, opt_bf16, x, y), seconds, device),
         "model_rows_per_s": rows * _rate(lambda: model.step(obs, act, member, ("max_aleatoric",)), seconds, device),
@@ -86,10 +101,13 @@ REFERENCE = {"sac_steps_per_s": 95.0, "dynamics_steps_per_s": 62.0, "model_rows_
 def estimate_seconds(spec: RunSpec) -> float:
     """Gradient steps at the measured update rate of the run's algorithm (RAMBO: SAC's, plus its
     adversarial model steps at the dynamics rate) plus the model rows of every refill (rates of
-    the run's precisions)."""
+    the run's precisions). A model-free baseline: its gradient steps only (its own rate, fp32)."""
+    from ocean_bench.config import MODEL_FREE
     from ocean_bench.train import resolved_settings
 
     rates = measured_rates()
+    if spec.agent.algo in MODEL_FREE:
+        return spec.total_steps / rates[f"{spec.agent.algo}_steps_per_s"]
     settings = resolved_settings(spec)
     bf16 = "_bf16" if spec.agent.precision == "bf16" else ""
     step_rate = rates[f"combo{bf16}_steps_per_s" if spec.agent.algo == "combo" else f"sac{bf16}_steps_per_s"]

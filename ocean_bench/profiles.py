@@ -5,15 +5,17 @@ from __future__ import annotations
 from dataclasses import replace
 
 from ocean_bench import OceanBenchError
-from ocean_bench.config import RunSpec, override
+from ocean_bench.config import MODEL_AGENT_FIELDS, MODEL_FREE, RunSpec, override
 
 #: per profile: overrides of RunSpec fields, and of its data / dynamics / agent parts
 PROFILES: dict[str, dict[str, dict]] = {
-    # the paper: 2M gradient steps for MOPO (Table 1), 1M for COMBO and RAMBO (Table 2), 100 final
+    # the paper: 2M gradient steps for MOPO (Table 1), 1M for COMBO and RAMBO (Table 2) and for the
+    # model-free baselines (OfflineRL-Kit's run_cql/td3bc/iql.py: 1000 epochs of 1000 steps), 100 final
     # episodes; Tables 3-4 average the last 10 evaluations, which OfflineRL-Kit makes every 1000 steps:
     # we evaluate every 10k steps on 10 episodes, every 1000 steps in the last 10k, and checkpoint
     # every 50k steps
-    "paper": {"run": {"total_steps": {"mopo": 2_000_000, "combo": 1_000_000, "rambo": 1_000_000},
+    "paper": {"run": {"total_steps": {"mopo": 2_000_000, "combo": 1_000_000, "rambo": 1_000_000,
+                                      "cql": 1_000_000, "td3bc": 1_000_000, "iql": 1_000_000},
                       "eval_every": 10_000, "eval_episodes": 10, "final_eval_episodes": 100,
                       "tail_evals": 10, "tail_eval_every": 1_000, "checkpoint_every": 50_000},
               "data": {}, "dynamics": {}, "agent": {}},
@@ -39,17 +41,19 @@ PROFILES: dict[str, dict[str, dict]] = {
 
 
 def apply_profile(spec: RunSpec, profile: str) -> RunSpec:
-    """``spec`` with the profile's settings (fields the profile does not name stay as they are)."""
+    """``spec`` with the profile's settings (fields the profile does not name stay as they are; a
+    model-free algorithm's spec takes none of the model loop's agent fields)."""
     if profile not in PROFILES:
         raise OceanBenchError(f"unknown profile {profile!r}; valid: {', '.join(PROFILES)}")
     p = PROFILES[profile]
     run = {k: (v[spec.agent.algo] if isinstance(v, dict) else v) for k, v in p["run"].items()}
+    agent = {k: v for k, v in p["agent"].items() if spec.agent.algo not in MODEL_FREE or k not in MODEL_AGENT_FIELDS}
     return replace(
         spec,
         profile=profile,
         data=override(spec.data, **p["data"]),
         dynamics=override(spec.dynamics, **p["dynamics"]),
-        agent=override(spec.agent, **p["agent"]),
+        agent=override(spec.agent, **agent),
         **run,
     )
 

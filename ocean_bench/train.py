@@ -1,8 +1,10 @@
-"""The model-based offline RL loop, the same for every base agent and rollout strategy.
+"""The offline RL loop, the same for every base agent and rollout strategy.
 
 Every ``rollout_freq`` gradient steps the model buffer is refilled by the rollout strategy from
 ``rollout_batch_size`` dataset states; each gradient step mixes ``real_ratio`` real and the rest
-model transitions; every ``eval_every`` steps the deterministic policy is evaluated.
+model transitions; every ``eval_every`` steps the deterministic policy is evaluated. The model-free
+baselines (``MODEL_FREE``) run the same loop without a dynamics model: no ensemble is trained or
+loaded, nothing is rolled out, every batch is drawn from the dataset.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import ocean_bench
 from ocean_bench import OceanBenchError
 from ocean_bench.agents import make_agent
 from ocean_bench.buffer import ReplayBuffer
-from ocean_bench.config import AGENT_RESOLVED, RunSpec, resolve_agent, resolve_dynamics
+from ocean_bench.config import AGENT_RESOLVED, CQL_WEIGHT, MODEL_FREE, RunSpec, resolve_agent, resolve_dynamics
 from ocean_bench.data import load_dataset
 from ocean_bench.data.tasks import get_task, task_hparams
 from ocean_bench.dynamics.ensemble import DynamicsModel
@@ -52,8 +54,14 @@ class RunDiverged(OceanBenchError):
 def resolved_settings(spec: RunSpec) -> dict:
     """The values a spec leaves as None: per-task ones from OfflineRL-Kit's table
     (``rollout_length`` and the algorithm's coefficient), per-algorithm loop and SAC defaults
-    (:func:`~ocean_bench.config.resolve_agent`) and the algorithm's dynamics training settings."""
+    (:func:`~ocean_bench.config.resolve_agent`) and the algorithm's dynamics training settings.
+    A model-free algorithm has rollout length 0 (nothing is rolled out) and no dynamics settings."""
     a = resolve_agent(spec.agent)
+    if a.algo in MODEL_FREE:
+        settings = {k: getattr(a, k) for k in AGENT_RESOLVED} | {"rollout_length": 0}
+        if a.algo == "cql":
+            settings["cql_weight"] = a.cql_weight if a.cql_weight is not None else CQL_WEIGHT
+        return settings
     hp = task_hparams(spec.data.task)
     settings = {"hparams_from": hp.source_task, **{k: getattr(a, k) for k in AGENT_RESOLVED}}
     dyn = resolve_dynamics(spec.dynamics, a.algo)
@@ -125,9 +133,10 @@ def run(spec: RunSpec, results_root: Path, progress: Callable[[str, int, int], N
 
 def _save_checkpoint(path: Path, step: int, rows: list[dict], elapsed: float, agent, model, fake: ReplayBuffer,
                      gen: torch.Generator, timing: dict, u_max: float | None) -> None:
-    """Everything needed to continue bit-for-bit: tensors and plain values only (weights_only loads)."""
+    """Everything needed to continue bit-for-bit: tensors and plain values only (weights_only loads).
+    ``model`` None: a model-free run (no ensemble to keep)."""
     blob = {"step": step, "rows": json.dumps(rows), "elapsed": elapsed, "timing": json.dumps(timing),
-            "agent": agent.state_dict(), "ensemble": model.ensemble.state_dict(),
+            "agent": agent.state_dict(), "ensemble": model.ensemble.state_dict() if model is not None else {},
             "fake": {"data": fake.data, "size": fake.size, "ptr": fake.ptr},
             "torch_rng": torch.get_rng_state(), "gen_rng": gen.get_state(), "u_max": json.dumps(u_max)}
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -161,21 +170,29 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     eval_env = eval_env_spec(task.name, ds.source, ds.meta.get("env_spec"))  # the env that made the data
     report("data", 1, 1)
 
-    model_seed = 0 if spec.dynamics.share_across_seeds else spec.seed
-    ensemble, dyn_record = get_ensemble(
-        ds, resolve_dynamics(spec.dynamics, spec.agent.algo), model_seed, task.obs_dim, task.act_dim, dev,
-        progress=lambda epoch, mse: report("dynamics", epoch, spec.dynamics.max_epochs or 0))
-    model = DynamicsModel(ensemble, termination_fn(task.env, spec.rollout.model_termination),
-                          precision=spec.rollout.model_precision,
-                          uncertainty_scope=spec.rollout.uncertainty_scope)
+    model_free = spec.agent.algo in MODEL_FREE
+    if model_free:
+        model, strategy, dyn_record = None, None, None
+    else:
+        model_seed = 0 if spec.dynamics.share_across_seeds else spec.seed
+        ensemble, dyn_record = get_ensemble(
+            ds, resolve_dynamics(spec.dynamics, spec.agent.algo), model_seed, task.obs_dim, task.act_dim, dev,
+            progress=lambda epoch, mse: report("dynamics", epoch, spec.dynamics.max_epochs or 0))
+        model = DynamicsModel(ensemble, termination_fn(task.env, spec.rollout.model_termination),
+                              precision=spec.rollout.model_precision,
+                              uncertainty_scope=spec.rollout.uncertainty_scope)
     torch.manual_seed(spec.seed)  # the run's RNG does not depend on whether the model was cached
 
     agent = make_agent(spec.agent, task.obs_dim, task.act_dim, settings, dev)
-    strategy = make_rollout(spec.rollout, settings["rollout_length"], agent.penalty_estimator)
-    real = ReplayBuffer.from_dataset(ds, dev)
     a = spec.agent
-    fake = ReplayBuffer(a.rollout_batch_size * settings["rollout_length"] * settings["model_retain_rollouts"],
-                        task.obs_dim, task.act_dim, dev)
+    if model_free:
+        settings.update(agent.fit_dataset(ds))  # no RNG: the same on a fresh and a resumed start
+        fake = ReplayBuffer(0, task.obs_dim, task.act_dim, dev)
+    else:
+        strategy = make_rollout(spec.rollout, settings["rollout_length"], agent.penalty_estimator)
+        fake = ReplayBuffer(a.rollout_batch_size * settings["rollout_length"] * settings["model_retain_rollouts"],
+                            task.obs_dim, task.act_dim, dev)
+    real = ReplayBuffer.from_dataset(ds, dev)
     n_real = int(a.batch_size * settings["real_ratio"])
     n_fake = a.batch_size - n_real
     ckpt_every = spec.checkpoint_every or spec.eval_every
@@ -186,17 +203,20 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     state = _load_checkpoint(ckpt_path, dev) if ckpt_path is not None else None
     if state is not None:
         agent.load_state_dict(state["agent"])
-        model.ensemble.load_state_dict(state["ensemble"])
+        if model is not None:
+            model.ensemble.load_state_dict(state["ensemble"])
         fake.data, fake.size, fake.ptr = state["fake"]["data"], state["fake"]["size"], state["fake"]["ptr"]
         rows, timing = json.loads(state["rows"]), json.loads(state["timing"])
         first_step, elapsed_before = state["step"] + 1, state["elapsed"]
         torch.set_rng_state(state["torch_rng"])
         gen.set_state(state["gen_rng"])
-    else:
+    elif not model_free:
         agent.pretrain(real, gen)
     # u_max (Algorithm 1, line 3): from the trained model, once; a resumed run keeps the value it had
     # (the checkpoint's model may since have been changed by RAMBO's adversarial updates). Uses no RNG.
-    if state is not None and "u_max" in state:
+    if model_free:
+        pass
+    elif state is not None and "u_max" in state:
         strategy.u_max = json.loads(state["u_max"])
     else:
         strategy.prepare(model, real.data["observations"], real.data["actions"])
@@ -208,7 +228,12 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     envs = EnvPool(eval_env)
     t_setup = time.perf_counter() - t0
     for step in range(first_step, spec.total_steps + 1):
-        if (step - 1) % settings["rollout_freq"] == 0:
+        if model_free:
+            tu = time.perf_counter()
+            batch = real.sample(a.batch_size, gen)
+            agent.set_step(step, spec.total_steps)
+            losses = agent.update(batch)
+        elif (step - 1) % settings["rollout_freq"] == 0:
             tr = time.perf_counter()
             start = real.sample(a.rollout_batch_size, gen)["observations"]
             trans, stats = strategy.rollout(start, agent.rollout_policy, model, gen)
@@ -216,14 +241,15 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
             fake.add(trans)
             refills.append(stats)
             timing["rollout_s"] += time.perf_counter() - tr
-        tu = time.perf_counter()
-        rb, fb = real.sample(n_real, gen), fake.sample(n_fake, gen)
-        batch = {k: torch.cat([rb[k], fb[k]]) for k in rb}
-        agent.set_step(step, spec.total_steps)
-        losses = agent.update(batch)
-        if agent.update_model(step, model, real, gen) and spec.rollout.refresh_u_max:
-            # the model changed (RAMBO) and the run asks for u_max under the current model
-            strategy.prepare(model, real.data["observations"], real.data["actions"])
+        if not model_free:
+            tu = time.perf_counter()
+            rb, fb = real.sample(n_real, gen), fake.sample(n_fake, gen)
+            batch = {k: torch.cat([rb[k], fb[k]]) for k in rb}
+            agent.set_step(step, spec.total_steps)
+            losses = agent.update(batch)
+            if agent.update_model(step, model, real, gen) and spec.rollout.refresh_u_max:
+                # the model changed (RAMBO) and the run asks for u_max under the current model
+                strategy.prepare(model, real.data["observations"], real.data["actions"])
         for k in (*LOSS_KEYS, *EXTRA_LOSS_KEYS):
             if k in losses:
                 loss_sum[k] = loss_sum.get(k, 0.0) + losses[k]
@@ -239,7 +265,8 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
             timing["eval_s"] += time.perf_counter() - te
             losses_now = {k: float(loss_sum[k]) / loss_n if k in loss_sum else math.nan
                           for k in (*LOSS_KEYS, *EXTRA_LOSS_KEYS)}
-            bad = [k for k in LOSS_KEYS if not math.isfinite(losses_now[k])]
+            # a key the agent does not report (TD3+BC and IQL have no temperature) stays NaN
+            bad = [k for k in LOSS_KEYS if k in loss_sum and not math.isfinite(losses_now[k])]
             diag = agent.diagnostics()
             losses_now.update({k: float(diag.get(k, math.nan)) for k in DIAGNOSTIC_KEYS})
             if bad or not math.isfinite(ev["return_mean"]):
@@ -255,7 +282,8 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
             loss_sum = {}
             loss_n, refills = 0, []
             if ckpt_path is not None and not final and step % ckpt_every == 0:
-                _save_checkpoint(ckpt_path, step, rows, elapsed, agent, model, fake, gen, timing, strategy.u_max)
+                _save_checkpoint(ckpt_path, step, rows, elapsed, agent, model, fake, gen, timing,
+                                 strategy.u_max if strategy is not None else None)
         report("train", step, spec.total_steps)
     envs.close()
     timing.update(setup_s=t_setup, total_s=elapsed_before + time.perf_counter() - t0)
@@ -301,7 +329,7 @@ def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, d
     r = spec.rollout
     return {
         "run_id": spec.run_id, "suite": spec.suite, "task": spec.data.task, "algo": spec.agent.algo,
-        "rollout": r.strategy, "n": r.n, "delta": str(r.delta), "u_T": str(r.u_T), "selection": r.selection,
+        "rollout": spec.rollout_name, "n": r.n, "delta": str(r.delta), "u_T": str(r.u_T), "selection": r.selection,
         "estimator": r.estimator, "lam": float(r.lam), "noise_centre": r.noise_centre,
         "uncertainty_scope": r.uncertainty_scope, "seed": spec.seed, "profile": spec.profile,
         "config_hash": spec.config_hash, "data_source": ds.source, "data_fingerprint": ds.fingerprint,
@@ -313,6 +341,6 @@ def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, d
         "return_mean": ev["return_mean"], "return_std": ev["return_std"], "episode_length_mean": ev["length_mean"],
         **losses,
         **{f"rollout_{k}": v for k, v in roll.items()},
-        "dynamics_holdout_mse": float(np.mean(dyn_record["holdout_mse"])),
+        "dynamics_holdout_mse": float(np.mean(dyn_record["holdout_mse"])) if dyn_record else math.nan,
         "wall_time_s": wall,
     }

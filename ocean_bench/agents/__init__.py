@@ -1,4 +1,9 @@
-"""Base agents. None of them knows which rollout strategy fills its model buffer."""
+"""Base agents. None of them knows which rollout strategy fills its model buffer.
+
+The model-free baselines (``MODEL_FREE``: CQL, TD3+BC, IQL) have the same interface as far as the
+loop uses it (``update``, ``set_step``, ``act``, ``diagnostics``, ``state_dict``) and, instead of the
+model hooks, ``fit_dataset(ds) -> dict``: dataset statistics they need (state normalisation, reward
+scale), called before training, fresh or resumed; the dict is recorded with the run's settings."""
 
 from __future__ import annotations
 
@@ -21,4 +26,16 @@ def make_agent(cfg: AgentConfig, obs_dim: int, act_dim: int, settings: dict, dev
         from ocean_bench.agents.rambo import RAMBO
 
         return RAMBO(cfg, obs_dim, act_dim, settings["adv_weight"], settings["rollout_length"], device)
+    if cfg.algo == "cql":
+        from ocean_bench.agents.cql import CQL
+
+        return CQL(cfg, obs_dim, act_dim, settings["cql_weight"], device)
+    if cfg.algo == "td3bc":
+        from ocean_bench.agents.td3bc import TD3BC
+
+        return TD3BC(cfg, obs_dim, act_dim, device)
+    if cfg.algo == "iql":
+        from ocean_bench.agents.iql import IQL
+
+        return IQL(cfg, obs_dim, act_dim, device)
     raise OceanBenchError(f"unknown algo {cfg.algo!r}; valid: {', '.join(ALGOS)}")

@@ -46,12 +46,14 @@ class COMBO(SAC):
     """COMBO on batches laid out by the training loop: ``n_real(B)`` real rows first, then model rows.
 
     ``cql_weight``: beta. ``real_ratio``: the run's real ratio, used only to find the real rows
-    (:meth:`n_real`). Actions are assumed to lie in [-1, 1]^A (the tanh actor's range)."""
+    (:meth:`n_real`). Actions are assumed to lie in [-1, 1]^A (the tanh actor's range).
+    ``critic_hidden``/``actor_hidden``: None: ``cfg.combo_critic_hidden``/``cfg.combo_actor_hidden``."""
 
     def __init__(self, cfg: AgentConfig, obs_dim: int, act_dim: int, cql_weight: float, real_ratio: float,
-                 device: str = "cpu") -> None:
-        super().__init__(cfg, obs_dim, act_dim, device, critic_hidden=cfg.combo_critic_hidden,
-                         actor_hidden=cfg.combo_actor_hidden)
+                 device: str = "cpu", critic_hidden: tuple[int, ...] | None = None,
+                 actor_hidden: tuple[int, ...] | None = None) -> None:
+        super().__init__(cfg, obs_dim, act_dim, device, critic_hidden=critic_hidden or cfg.combo_critic_hidden,
+                         actor_hidden=actor_hidden or cfg.combo_actor_hidden)
         if cfg.cql_rho not in RHO:
             raise OceanBenchError(f"unknown cql_rho {cfg.cql_rho!r}; valid: {', '.join(RHO)}")
         if not 0.0 < real_ratio <= 1.0:

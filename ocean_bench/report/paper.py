@@ -20,7 +20,7 @@ PAPER_TASKS = (
 ABLATION_TASK = "walker2d-medium-replay-v2"
 #: model-free baselines Table 1 quotes (from OfflineRL-Kit); the paper did not run them
 QUOTED = {"cql": "CQL", "td3bc": "TD3+BC", "iql": "IQL"}
-ALGO_LABELS = {"mopo": "MOPO", "combo": "COMBO", "rambo": "RAMBO"}
+ALGO_LABELS = {"mopo": "MOPO", "combo": "COMBO", "rambo": "RAMBO", **QUOTED}
 _KIND_SHORT = {"random": "r", "medium": "m", "medium-replay": "m-r", "medium-expert": "m-e", "expert": "e"}
 
 

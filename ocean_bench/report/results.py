@@ -27,7 +27,7 @@ from ocean_bench.store import read_suite, samples_path
 ROLLOUT_STATS = ("rollout_mean_length", "rollout_frac_truncated", "rollout_frac_explored")
 LAST_N = 10  # Tables 3-4: "averaged over the final 10 evaluations"
 PARAMS = ("n", "delta", "u_T", "selection", "estimator", "lam")
-ROLLOUT_LABELS = {"mbpo": "", "ocean": "+OCEAN", "noise": "+noise", "truncation": "+truncation"}
+ROLLOUT_LABELS = {"mbpo": "", "ocean": "+OCEAN", "noise": "+noise", "truncation": "+truncation", "none": ""}
 
 
 class CellKey(NamedTuple):
@@ -47,8 +47,9 @@ class CellKey(NamedTuple):
         return {p: getattr(self, p) for p in PARAMS}
 
     def non_default(self) -> dict[str, str]:
-        """The OCEAN parameters that differ from the paper's defaults (mbpo uses none of them)."""
-        if self.rollout == "mbpo":
+        """The OCEAN parameters that differ from the paper's defaults (mbpo and the model-free "none" use
+        none of them)."""
+        if self.rollout in ("mbpo", "none"):
             return {}
         return {p: v for p, v in self.params().items() if v != DEFAULTS[p]}
 
@@ -88,7 +89,7 @@ def key_of_row(row) -> CellKey:
 
 def key_of_spec(spec) -> CellKey:
     r = spec.rollout
-    return CellKey(spec.data.task, spec.agent.algo, r.strategy, *(norm_value(getattr(r, p)) for p in PARAMS))
+    return CellKey(spec.data.task, spec.agent.algo, spec.rollout_name, *(norm_value(getattr(r, p)) for p in PARAMS))
 
 
 @dataclass

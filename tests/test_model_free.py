@@ -1,0 +1,272 @@
+"""The model-free baselines (CQL, TD3+BC, IQL): each loss term against its definition on hand-built
+batches, the loop's model-free path (no ensemble, no rollouts, determinism, resume) and the refusal
+of rollout options."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from ocean_bench import OceanBenchError
+from ocean_bench.agents.cql import CQL
+from ocean_bench.agents.iql import IQL, expectile_loss
+from ocean_bench.agents.td3bc import TD3BC
+from ocean_bench.config import AgentConfig, DataSpec, RolloutConfig, RunSpec
+from ocean_bench.data.dataset import Dataset
+from ocean_bench.profiles import apply_profile
+
+OBS, ACT, B = 3, 2, 5
+
+
+def batch(seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {"observations": torch.randn(B, OBS, generator=g), "actions": torch.rand(B, ACT, generator=g) * 2 - 1,
+            "rewards": torch.randn(B, generator=g), "next_observations": torch.randn(B, OBS, generator=g),
+            "terminals": torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0])}
+
+
+def dataset(rewards: np.ndarray, timeouts: np.ndarray, obs: np.ndarray | None = None) -> Dataset:
+    n = len(rewards)
+    obs = np.arange(n * OBS, dtype=np.float32).reshape(n, OBS) if obs is None else obs
+    return Dataset(task="hopper-medium-v2", source="builtin", observations=obs,
+                   actions=np.zeros((n, ACT), np.float32), rewards=rewards.astype(np.float32),
+                   next_observations=obs, terminals=np.zeros(n, np.float32), timeouts=timeouts.astype(np.float32))
+
+
+# -- TD3+BC -----------------------------------------------------------------------------------------
+def test_td3bc_actor_loss_is_lambda_q_plus_bc_with_lambda_alpha_over_mean_abs_q():
+    torch.manual_seed(0)
+    agent = TD3BC(AgentConfig(algo="td3bc", td3bc_alpha=2.5), OBS, ACT)
+    b = batch()
+    loss, lam = agent.actor_loss(b["observations"], b["actions"])
+    pi = agent.actor(b["observations"])
+    q1 = agent.critic(b["observations"], pi)[0]
+    assert lam.item() == pytest.approx(2.5 / q1.abs().mean().item(), rel=1e-6)
+    expected = -lam * q1.mean() + ((pi - b["actions"]) ** 2).mean()
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
+    loss.backward()  # lambda is a constant of the gradient
+    assert not lam.requires_grad
+
+
+def test_td3bc_critic_target_smooths_with_clipped_noise():
+    torch.manual_seed(0)
+    b = batch()
+    obs, act, rew, nxt, done = (b[k] for k in ("observations", "actions", "rewards", "next_observations",
+                                               "terminals"))
+    agent = TD3BC(AgentConfig(algo="td3bc", policy_noise=0.0), OBS, ACT)
+    a_next = agent.actor_target(nxt).clamp(-1, 1)
+    y = rew + 0.99 * (1 - done) * agent.critic_target(nxt, a_next).amin(0)
+    expected = ((agent.critic(obs, act) - y) ** 2).mean(dim=1).sum()
+    assert agent.critic_loss(obs, act, rew, nxt, done)[0].item() == pytest.approx(expected.item(), rel=1e-6)
+    # huge noise clipped at 0: the same target; clipped at 0.5: a different one
+    agent.cfg = replace(agent.cfg, policy_noise=100.0, noise_clip=0.0)
+    assert agent.critic_loss(obs, act, rew, nxt, done)[0].item() == pytest.approx(expected.item(), rel=1e-6)
+    agent.cfg = replace(agent.cfg, noise_clip=0.5)
+    assert agent.critic_loss(obs, act, rew, nxt, done)[0].item() != pytest.approx(expected.item(), rel=1e-6)
+
+
+def test_td3bc_actor_and_targets_move_every_policy_freq_steps():
+    torch.manual_seed(0)
+    agent = TD3BC(AgentConfig(algo="td3bc"), OBS, ACT)
+    snap = lambda m: [p.detach().clone() for p in m.parameters()]  # noqa: E731
+    for step, moves in ((1, True), (2, False), (3, True)):
+        actor, target = snap(agent.actor), snap(agent.critic_target)
+        agent.set_step(step, 10)
+        agent.update(batch(step))
+        assert any(not torch.equal(a, b) for a, b in zip(actor, agent.actor.parameters())) == moves
+        assert any(not torch.equal(a, b) for a, b in zip(target, agent.critic_target.parameters())) == moves
+
+
+def test_td3bc_normalises_states_by_the_dataset_mean_and_std():
+    rng = np.random.default_rng(0)
+    obs = (rng.normal(size=(50, OBS)) * [1.0, 10.0, 0.1] + [5.0, -3.0, 0.0]).astype(np.float32)
+    agent = TD3BC(AgentConfig(algo="td3bc"), OBS, ACT)
+    agent.fit_dataset(dataset(np.zeros(50), np.zeros(50), obs))
+    x = torch.as_tensor(obs[:4])
+    z = (x - torch.as_tensor(obs.mean(0))) / (torch.as_tensor(obs.std(0)) + 1e-3)
+    torch.testing.assert_close(agent.act(x), agent.actor(z), rtol=1e-5, atol=1e-5)
+    off = TD3BC(AgentConfig(algo="td3bc", td3bc_normalize_states=False), OBS, ACT)
+    off.fit_dataset(dataset(np.zeros(50), np.zeros(50), obs))
+    torch.testing.assert_close(off.act(x), off.actor(x))
+
+
+# -- IQL --------------------------------------------------------------------------------------------
+def test_expectile_loss_weights_positive_errors_by_tau():
+    u = torch.tensor([-2.0, 1.0, 0.0, 3.0])
+    torch.testing.assert_close(expectile_loss(u, 0.7), torch.tensor([0.3 * 4, 0.7 * 1, 0.0, 0.7 * 9]))
+
+
+def test_iql_value_loss_is_the_expectile_of_target_q_minus_v():
+    torch.manual_seed(0)
+    agent = IQL(AgentConfig(algo="iql", iql_expectile=0.9), OBS, ACT)
+    b = batch()
+    u = agent.critic_target(b["observations"], b["actions"]).amin(0) - agent.v(b["observations"])
+    expected = (torch.where(u > 0, 0.9, 0.1) * u ** 2).mean()
+    assert agent.value_loss(b["observations"], b["actions"]).item() == pytest.approx(expected.item(), rel=1e-6)
+
+
+def test_iql_critic_target_is_r_plus_gamma_v_of_next_state():
+    torch.manual_seed(0)
+    agent = IQL(AgentConfig(algo="iql"), OBS, ACT)
+    b = batch()
+    y = b["rewards"] + 0.99 * (1 - b["terminals"]) * agent.v(b["next_observations"])
+    expected = ((agent.critic(b["observations"], b["actions"]) - y) ** 2).mean(dim=1).sum()
+    loss, _ = agent.critic_loss(b["observations"], b["actions"], b["rewards"], b["next_observations"],
+                                b["terminals"])
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
+
+
+def test_iql_actor_loss_is_advantage_weighted_bc_with_weights_clipped():
+    torch.manual_seed(0)
+    agent = IQL(AgentConfig(algo="iql", iql_beta=3.0, iql_adv_max=100.0), OBS, ACT)
+    b = batch()
+    obs, act = b["observations"], b["actions"]
+    with torch.no_grad():  # one state with a huge advantage: its weight is clipped at 100
+        agent.critic_target.net.out.bias[:, 0, 0] += torch.tensor([5.0, 5.0])
+    adv = agent.critic_target(obs, act).amin(0) - agent.v(obs)
+    w = torch.exp(3.0 * adv).clamp(max=100.0)
+    assert (torch.exp(3.0 * adv) > 100).any() and (w == 100.0).any()
+    dist = torch.distributions.Normal(torch.tanh(agent.actor.net(obs)), agent.actor.log_std.exp())
+    expected = -(w * dist.log_prob(act).sum(-1)).mean()
+    torch.testing.assert_close(agent.advantage_weights(obs, act), w.detach())
+    assert agent.actor_loss(obs, act).item() == pytest.approx(expected.item(), rel=1e-5)
+
+
+def test_iql_scales_rewards_by_1000_over_the_return_range():
+    # episodes of returns 3, 10 and 1 (the last one unfinished): scale 1000 / 9
+    rewards = np.array([1.0, 2.0, 4.0, 6.0, 0.5, 0.5])
+    timeouts = np.array([0, 1, 0, 1, 0, 0])
+    agent = IQL(AgentConfig(algo="iql"), OBS, ACT)
+    assert agent.fit_dataset(dataset(rewards, timeouts)) == {"reward_scale": pytest.approx(1000 / 9)}
+    off = IQL(AgentConfig(algo="iql", iql_reward_scaling=False), OBS, ACT)
+    assert off.fit_dataset(dataset(rewards, timeouts)) == {"reward_scale": 1.0}
+    with pytest.raises(OceanBenchError, match="different returns"):
+        agent.fit_dataset(dataset(np.ones(4), np.array([0, 0, 0, 1])))
+
+
+# -- CQL --------------------------------------------------------------------------------------------
+def test_cql_conservative_term_is_the_logsumexp_over_proposals_minus_the_data_q():
+    """beta * (E_s[T logsumexp_a Q(s, a) / T] - E_D[Q(s, a)]) with the importance-sampled soft max:
+    per (state, repeat), over pi(.|s), pi(.|s') (valued at s) and U[-1, 1], each corrected by its
+    log-density; mean over repeats; every row of the batch (all real) is a state of rho."""
+    torch.manual_seed(0)
+    R, T, beta = 2, 1.0, 5.0
+    agent = CQL(AgentConfig(algo="cql", num_repeat_actions=R, cql_temperature=T), OBS, ACT, cql_weight=beta)
+    b = batch()
+    obs, nxt = b["observations"], b["next_observations"]
+    torch.manual_seed(1)
+    loss, info = agent.critic_loss(b)
+    torch.manual_seed(1)  # the same draws, in the loss's order: the backup's action, then the proposals
+    with torch.no_grad():
+        next_a, _, _ = agent.actor(nxt)
+        y = b["rewards"] + 0.99 * (1 - b["terminals"]) * agent.critic_target(nxt, next_a).amin(0)
+        s = obs.repeat_interleave(R, 0)
+        a_pi, lp_pi, _ = agent.actor(s)
+        a_nx, lp_nx, _ = agent.actor(nxt.repeat_interleave(R, 0))
+        a_u = torch.rand(a_pi.shape) * 2 - 1
+        q = agent.critic(b["observations"], b["actions"])
+        lse = []
+        for j in range(2):
+            vals = torch.stack([agent.critic(s, a_pi)[j] - lp_pi, agent.critic(s, a_nx)[j] - lp_nx,
+                                agent.critic(s, a_u)[j] - ACT * math.log(0.5)], dim=1)  # (B * R, 3)
+            lse.append((T * torch.logsumexp(vals / T, dim=1)).view(B, R).mean(1).mean())
+        gap = torch.stack(lse) - q.mean(1)
+        expected = ((q - y) ** 2).mean(1).sum() + beta * gap.sum()
+    assert info["cql_gap"].item() == pytest.approx(gap.mean().item(), rel=1e-5)
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
+
+
+def test_cql_defaults_are_offlinerl_kits_run_cql():
+    from ocean_bench.train import resolved_settings
+
+    spec = RunSpec(agent=AgentConfig(algo="cql"), data=DataSpec(task="hopper-medium-v2"))
+    s = resolved_settings(spec)
+    assert s["cql_weight"] == 5.0 and s["real_ratio"] == 1.0 and s["actor_lr_schedule"] == "constant"
+    agent = CQL(spec.agent, OBS, ACT, cql_weight=5.0)
+    assert [m.weight.shape[-1] for m in agent.critic.net.hidden] == [256, 256, 256]
+    assert [m.out_features for m in agent.actor.trunk if isinstance(m, torch.nn.Linear)] == [256, 256, 256]
+    assert apply_profile(spec, "paper").total_steps == 1_000_000
+
+
+# -- the loop, configs ------------------------------------------------------------------------------
+@pytest.mark.parametrize("change", [
+    {"rollout": RolloutConfig(strategy="ocean")},
+    {"rollout": RolloutConfig(delta=0.1)},
+    {"agent": AgentConfig(algo="td3bc", rollout_length=5)},
+    {"agent": AgentConfig(algo="td3bc", penalty_coef=1.0)},
+    {"agent": AgentConfig(algo="td3bc", real_ratio=0.5)},
+])
+def test_rollout_options_are_refused_for_model_free_algorithms(change):
+    parts = {"agent": AgentConfig(algo="td3bc"), **change}
+    with pytest.raises(OceanBenchError, match="td3bc is model-free") as exc:
+        RunSpec(**parts)
+    assert "\n" not in str(exc.value)
+
+
+def test_profiles_give_model_free_specs_none_of_the_model_loop_fields():
+    for profile in ("paper", "mini", "smoke", "ci", "test"):
+        for algo in ("cql", "td3bc", "iql"):
+            spec = apply_profile(RunSpec(agent=AgentConfig(algo=algo)), profile)
+            assert spec.agent.rollout_freq is None and spec.rollout_name == "none"
+            assert f"-{algo}-none-s0-" in spec.run_id
+
+
+def test_cli_refuses_a_rollout_for_a_model_free_run(tmp_path):
+    from ocean_bench.cli import app
+
+    res = CliRunner().invoke(app, ["run", "single", "--algo", "iql", "--rollout", "ocean", "--results",
+                                   str(tmp_path)])
+    assert res.exit_code == 2
+    assert "iql is model-free" in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_table1_has_the_baselines_as_a_block_of_its_nine_tasks():
+    from ocean_bench.suites import filter_specs, load_suite
+
+    specs = load_suite("table1").specs
+    for algo in ("cql", "td3bc", "iql"):
+        mine = filter_specs(specs, [f"algo={algo}"])
+        assert len(mine) == 9 * 8 and {sp.total_steps for sp in mine} == {1_000_000}
+        assert len({sp.data.task for sp in mine}) == 9
+
+
+def tiny_model_free(algo: str) -> RunSpec:
+    """A test-profile run with small networks (the loop, not the learning, is under test)."""
+    agent = AgentConfig(algo=algo, hidden=(64, 64), cql_hidden=(64, 64), num_repeat_actions=2)
+    return apply_profile(RunSpec(data=DataSpec(task="hopper-random-v2", size=4000), agent=agent, suite="test"),
+                         "test")
+
+
+@pytest.fixture
+def no_model(monkeypatch):
+    """The loop may neither train/load an ensemble nor build a rollout strategy."""
+    import ocean_bench.train as train
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a model-free run touched the dynamics model or a rollout")
+
+    monkeypatch.setattr(train, "get_ensemble", refuse)
+    monkeypatch.setattr(train, "make_rollout", refuse)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["cql", "td3bc", "iql"])
+def test_model_free_run_is_deterministic_and_resumes_identically(tmp_path, no_model, algo):
+    import pandas as pd
+    from test_end_to_end import assert_resumes_identically
+
+    from ocean_bench.store import read_manifest
+
+    spec = replace(tiny_model_free(algo), total_steps=300, eval_every=100)
+    # two runs of the spec, one interrupted and resumed: the same rows (so also deterministic)
+    assert_resumes_identically(spec, tmp_path)
+    df = pd.read_parquet(tmp_path / "full")
+    assert (df["rollout"] == "none").all() and df["dynamics_holdout_mse"].isna().all()
+    assert df["rollout_transitions"].isna().all() and np.isfinite(df["critic_loss"]).all()
+    man = read_manifest(tmp_path / "full", "test", spec.run_id)
+    assert man["dynamics"] is None and man["settings"]["rollout_length"] == 0
+    if algo == "iql":
+        assert man["settings"]["reward_scale"] > 0

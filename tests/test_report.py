@@ -494,3 +494,25 @@ def test_figure3_legends_show_rollout_statistics(smoke_store):
                       "MOPO+truncation (2 seeds)\nlen 0.90 (1), trunc 10.0%, expl 0.0%"]
     assert "Legend: each line's rollout statistics" in f3.caption
     assert "With h = 1 (MOPO+OCEAN, MOPO+truncation)" in f3.caption
+
+
+def test_table1_shows_our_baseline_runs_beside_the_quoted_numbers(tmp_path):
+    """A baseline with runs gets our column (mean (std) over seeds) with the paper's quoted number
+    beside it, headed "paper (quoted)"; baselines without runs keep their quoted-only column."""
+    root = tmp_path / "results"
+    for task in PAPER_TASKS:
+        for rollout in ("mbpo", "ocean"):
+            write_synthetic_run(root, "table1", task, "mopo", rollout, 0, [50.0])
+    for s, score in enumerate((30.0, 34.0)):
+        write_synthetic_run(root, "table1", "hopper-medium-v2", "td3bc", "none", s, [score])
+    res = load_results(root, "table1")
+    (t1,) = [t for t in build_tables(res) if t.name == "table1"]
+    g = to_grid(t1)
+    assert g.header == ["Task", "MOPO", "paper", "Δ", "MOPO+OCEAN", "paper", "Δ", "TD3+BC", "paper (quoted)", "Δ",
+                        "CQL (paper)", "IQL (paper)"]
+    j = t1.columns.index("TD3+BC")
+    (hopper,) = [r for r in t1.rows if r.label == short_task("hopper-medium-v2")]
+    cell = hopper.cells[j]
+    assert (cell.mean, cell.std, cell.n) == (32.0, 2.0, 2)
+    assert cell.paper == paper_score("table1", "td3bc", False, "hopper-medium-v2") and cell.paper is not None
+    assert "quoted from OfflineRL-Kit" in t1.caption and "our TD3+BC columns are our runs" in t1.caption

@@ -72,7 +72,10 @@ def test_seeds_profile_and_only(tmp_path):
 
 def test_paper_suites_expand_to_the_published_protocol():
     t1 = load_suite("table1")
-    assert len(t1.specs) == 9 * 2 * 8 and {sp.total_steps for sp in t1.specs} == {2_000_000}
+    mopo = filter_specs(t1.specs, ["algo=mopo"])
+    assert len(mopo) == 9 * 2 * 8 and {sp.total_steps for sp in mopo} == {2_000_000}
+    baselines = [sp for sp in t1.specs if sp.agent.algo != "mopo"]  # CQL, TD3+BC, IQL: 1M (OfflineRL-Kit)
+    assert len(baselines) == 9 * 3 * 8 and {sp.total_steps for sp in baselines} == {1_000_000}
     assert {sp.final_eval_episodes for sp in t1.specs} == {100}
 
 
@@ -247,7 +250,12 @@ def test_paper_table_suites_expand_to_the_published_cells(table, tmp_path, monke
     others 1M; Table 4 MOPO 3M, others 1M; 8 seeds and 100 final episodes / last 10 evaluations."""
     from ocean_bench.report.paper import norm_value
 
+    from ocean_bench.config import MODEL_FREE
+
     got = _cells(_expand(table, tmp_path, monkeypatch))
+    # Table 1's model-free columns: the paper quotes them (no steps, std or seeds in the CSV); ours
+    # run on every task of the table (test_table1_has_the_baselines_as_a_block_of_its_nine_tasks)
+    got = {k: v for k, v in got.items() if k[1] not in MODEL_FREE}
     want = _published(table)
     assert {k: st for k, (_, st) in got.items()} == want
     assert all(seeds == list(range(8)) for seeds, _ in got.values())

@@ -74,7 +74,7 @@ def diff_text(c: Cell) -> str:
 
 def to_grid(t: Table) -> Grid:
     """Per ours column: the column, then "paper" (if ``t.paper`` and the paper has a number in that
-    column), "Δ" (also unless every cell of the column with runs is on other data than D4RL's), and
+    column; "paper (quoted)" for the columns in ``t.quoted``), "Δ" (also unless every cell of the column with runs is on other data than D4RL's), and
     with ``t.rollout`` its rollout statistics (where any cell has them); quoted columns: the paper's numbers."""
     header, groups = [t.row_header], set()
     first = t.rows[0].cells if t.rows else []
@@ -86,7 +86,8 @@ def to_grid(t: Table) -> Grid:
                     for j, c in enumerate(first)]
     for j, label in enumerate(t.columns):
         groups.add(len(header))
-        header += ([label] + (["paper"] if with_paper[j] else []) + (["Δ"] if with_diff[j] else [])
+        paper = "paper (quoted)" if label in t.quoted else "paper"
+        header += ([label] + ([paper] if with_paper[j] else []) + (["Δ"] if with_diff[j] else [])
                    + (list(ROLLOUT_HEADERS) if with_rollout[j] else []))
     rows, rules = [], set()
     for i, row in enumerate(t.rows):

@@ -87,7 +87,8 @@ class Row:
 @dataclass
 class Table:
     """``columns``: one label per cell of each row; ``paper``: whether to print paper/diff columns;
-    ``rollout``: whether to print each column's rollout statistics; ``notes``: printed under it."""
+    ``rollout``: whether to print each column's rollout statistics; ``notes``: printed under it;
+    ``quoted``: our columns whose paper numbers the paper quotes from elsewhere (Table 1's baselines)."""
 
     name: str
     title: str
@@ -99,6 +100,7 @@ class Table:
     keys: list[CellKey] = field(default_factory=list)
     rollout: bool = False
     notes: list[str] = field(default_factory=list)
+    quoted: tuple[str, ...] = ()
 
 
 def _key(task: str, algo: str, rollout: str, **params: str) -> CellKey:
@@ -170,13 +172,21 @@ def _method_table(res: SuiteResults, name: str, title: str, tasks: list[str], me
     _bold_rows(rows)
     note = "" if all_nine or len(tasks) < 2 else (" The paper's Average is over its nine tasks, so it is "
                                                    "not printed for this subset.")
+    measured = [label for label, algo, _ in methods if algo in QUOTED]
+    quote_note = ""
+    if quoted or measured:
+        quote_note = (" The paper's CQL, TD3+BC and IQL numbers are quoted from OfflineRL-Kit (not the paper's "
+                      "runs: no std or seeds)")
+        quote_note += (f"; our {', '.join(measured)} columns are our runs of those baselines on the same data "
+                       f"and evaluation as MOPO (1M gradient steps under the paper profile), the quoted number "
+                       f"beside them." if measured else ".")
     caption = (f"{what} on D4RL MuJoCo tasks; {RULES['final']}; (·) = std over seeds (ddof 0). "
                f"Bold: the best of our cells per row, and the best of the paper's numbers per row."
-               f"{' CQL, TD3+BC and IQL are the numbers the paper quotes from OfflineRL-Kit.' if quoted else ''}"
+               f"{quote_note}"
                f" Paper: {_paper_protocol(table)}.{note} Ours: {describe(res, keys)}")
     return Table(name=name, title=title, row_header="Task",
                  columns=[m[0] for m in methods] + [f"{v} (paper)" for v in quoted.values()],
-                 rows=rows, caption=caption, keys=keys)
+                 rows=rows, caption=caption, keys=keys, quoted=tuple(measured))
 
 
 def _paper_protocol(table: str) -> str:
@@ -333,9 +343,13 @@ def build_tables(res: SuiteResults) -> list[Table]:
     tables: list[Table] = []
     t1_tasks = _pair_tasks(keys, "mopo")
     if t1_tasks:
-        tables.append(_method_table(res, "table1", "Table 1", t1_tasks,
-                                    [("MOPO", "mopo", "mbpo"), ("MOPO+OCEAN", "mopo", "ocean")], QUOTED,
-                                    "MOPO vs MOPO+OCEAN"))
+        # a baseline with runs on any of the table's tasks gets our column (its quoted number beside it)
+        measured = [q for q in QUOTED if any(_key(t, q, "none") in keys and res.seeds_of(_key(t, q, "none"))
+                                             for t in t1_tasks)]
+        methods = [("MOPO", "mopo", "mbpo"), ("MOPO+OCEAN", "mopo", "ocean")]
+        methods += [(QUOTED[q], q, "none") for q in measured]
+        tables.append(_method_table(res, "table1", "Table 1", t1_tasks, methods,
+                                    {q: v for q, v in QUOTED.items() if q not in measured}, "MOPO vs MOPO+OCEAN"))
     t2_algos = [a for a in ("combo", "rambo") if _pair_tasks(keys, a)]
     if t2_algos:
         tasks = [t for t in PAPER_TASKS if any(t in _pair_tasks(keys, a) for a in t2_algos)]

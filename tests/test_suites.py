@@ -248,9 +248,8 @@ def test_paper_table_suites_expand_to_the_published_cells(table, tmp_path, monke
     """Tables 1-4: exactly the CSV's cells (tasks, methods, grid values), 8 seeds (0-7) each, and the
     CSV's gradient steps per cell. The paper's text: Table 1 MOPO 2M; Table 2 all 1M; Table 3 MOPO 2M,
     others 1M; Table 4 MOPO 3M, others 1M; 8 seeds and 100 final episodes / last 10 evaluations."""
-    from ocean_bench.report.paper import norm_value
-
     from ocean_bench.config import MODEL_FREE
+    from ocean_bench.report.paper import norm_value
 
     got = _cells(_expand(table, tmp_path, monkeypatch))
     # Table 1's model-free columns: the paper quotes them (no steps, std or seeds in the CSV); ours

@@ -74,8 +74,9 @@ def diff_text(c: Cell) -> str:
 
 def to_grid(t: Table) -> Grid:
     """Per ours column: the column, then "paper" (if ``t.paper`` and the paper has a number in that
-    column; "paper (quoted)" for the columns in ``t.quoted``), "Δ" (also unless every cell of the column with runs is on other data than D4RL's), and
-    with ``t.rollout`` its rollout statistics (where any cell has them); quoted columns: the paper's numbers."""
+    column; "paper (quoted)" for the columns in ``t.quoted``), "Δ" (also unless every cell of the
+    column with runs is on other data than D4RL's), and with ``t.rollout`` its rollout statistics
+    (where any cell has them); quoted columns: the paper's numbers."""
     header, groups = [t.row_header], set()
     first = t.rows[0].cells if t.rows else []
     column = [[r.cells[j] for r in t.rows] for j in range(len(first))]

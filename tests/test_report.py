@@ -516,3 +516,20 @@ def test_table1_shows_our_baseline_runs_beside_the_quoted_numbers(tmp_path):
     assert (cell.mean, cell.std, cell.n) == (32.0, 2.0, 2)
     assert cell.paper == paper_score("table1", "td3bc", False, "hopper-medium-v2") and cell.paper is not None
     assert "quoted from OfflineRL-Kit" in t1.caption and "our TD3+BC columns are our runs" in t1.caption
+
+
+def test_improvement_compares_ocean_with_each_baseline(tmp_path):
+    """P(MOPO+OCEAN > TD3+BC) over the tasks both have: on one task OCEAN's seeds all beat the
+    baseline's (1), on the other all lose (0): 0.5; and MOPO+OCEAN vs MOPO as before."""
+    root = tmp_path / "results"
+    tasks = ("hopper-medium-v2", "walker2d-medium-v2")
+    for s in range(2):
+        for task, ocean, base in zip(tasks, (60.0, 20.0), (50.0, 40.0)):
+            write_synthetic_run(root, "table1", task, "mopo", "ocean", s, [ocean + s])
+            write_synthetic_run(root, "table1", task, "mopo", "mbpo", s, [ocean - 5 + s])
+            write_synthetic_run(root, "table1", task, "td3bc", "none", s, [base + s])
+    write_synthetic_run(root, "table1", "hopper-medium-v2", "iql", "none", 0, [10.0])
+    imps = {(i.method, i.base): i for i in improvements(load_results(root, "table1"))}
+    assert set(imps) == {("MOPO+OCEAN", "MOPO"), ("MOPO+OCEAN", "TD3+BC"), ("MOPO+OCEAN", "IQL")}
+    assert imps[("MOPO+OCEAN", "TD3+BC")].p.point == pytest.approx(0.5) and imps[("MOPO+OCEAN", "TD3+BC")].tasks == 2
+    assert imps[("MOPO+OCEAN", "IQL")].p.point == 1.0 and imps[("MOPO+OCEAN", "IQL")].tasks == 1

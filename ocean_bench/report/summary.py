@@ -1,5 +1,6 @@
 """Aggregates over tasks (rliable-style), per method: IQM and mean of the final scores with
-stratified bootstrap intervals, and the probability that a rollout variant beats its base (mbpo)."""
+stratified bootstrap intervals, and the probability that a rollout variant beats its base (mbpo), and
+that +OCEAN beats each model-free baseline (CQL, TD3+BC, IQL) run in the suite."""
 
 from __future__ import annotations
 
@@ -59,22 +60,28 @@ def method_aggregates(res: SuiteResults) -> list[MethodAggregate]:
 
 
 def improvements(res: SuiteResults) -> list[Improvement]:
-    """Each non-mbpo method against the mbpo method of the same algorithm (when there is exactly one)."""
+    """Each non-mbpo method against the mbpo method of the same algorithm (when there is exactly one);
+    then each +OCEAN method at the paper's defaults against each model-free baseline (rollout "none":
+    CQL, TD3+BC, IQL), Table 1's other columns."""
     methods = _methods(res)
-    out = []
+    pairs = []
     for m in methods:
         key = CellKey("", *m)
-        if key.rollout == "mbpo":
+        if key.rollout in ("mbpo", "none"):
             continue
         bases = [b for b in methods if b[0] == key.algo and b[1] == "mbpo"]
-        if len(bases) != 1:
-            continue
-        x, y = _by_task(res, m), _by_task(res, bases[0])
+        if len(bases) == 1:
+            pairs.append((m, bases[0]))
+    baselines = [b for b in methods if b[1] == "none"]
+    pairs += [(m, b) for m in methods if m[1] == "ocean" and CellKey("", *m).is_default() for b in baselines]
+    out = []
+    for m, base in pairs:
+        x, y = _by_task(res, m), _by_task(res, base)
         common = sorted(set(x) & set(y))
         if not common:
             continue
         p = stats.probability_of_improvement([x[t] for t in common], [y[t] for t in common])
-        out.append(Improvement(key.method(), CellKey("", *bases[0]).method(), len(common), p))
+        out.append(Improvement(CellKey("", *m).method(), CellKey("", *base).method(), len(common), p))
     return out
 
 

@@ -270,3 +270,16 @@ def test_model_free_run_is_deterministic_and_resumes_identically(tmp_path, no_mo
     assert man["dynamics"] is None and man["settings"]["rollout_length"] == 0
     if algo == "iql":
         assert man["settings"]["reward_scale"] > 0
+
+
+@pytest.mark.slow
+def test_td3bc_learns_hopper_medium_clearly_above_random(tmp_path):
+    """2000 steps on 20k built-in hopper-medium-v2 transitions (data normalized score ~32; a random policy
+    scores ~1): measured 27-32 at steps 1000-2000 (~30 s on one core once the data are cached)."""
+    from ocean_bench.train import run
+
+    spec = RunSpec(data=DataSpec(task="hopper-medium-v2", size=20_000), agent=AgentConfig(algo="td3bc"),
+                   suite="test", profile="test", total_steps=2000, eval_every=1000, eval_episodes=3,
+                   final_eval_episodes=5, tail_evals=1)
+    df = run(spec, tmp_path)
+    assert df["normalized_score_mean"].iloc[-1] > 10

@@ -533,3 +533,13 @@ def test_improvement_compares_ocean_with_each_baseline(tmp_path):
     assert set(imps) == {("MOPO+OCEAN", "MOPO"), ("MOPO+OCEAN", "TD3+BC"), ("MOPO+OCEAN", "IQL")}
     assert imps[("MOPO+OCEAN", "TD3+BC")].p.point == pytest.approx(0.5) and imps[("MOPO+OCEAN", "TD3+BC")].tasks == 2
     assert imps[("MOPO+OCEAN", "IQL")].p.point == 1.0 and imps[("MOPO+OCEAN", "IQL")].tasks == 1
+
+
+def test_baseline_runs_without_mopo_pairs_show_the_quoted_number_in_other_cells(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    write_suite_file(tmp_path, "base", '[[matrix]]\ntask = ["hopper-medium-v2"]\nalgo = ["iql"]\n')
+    root = tmp_path / "results"
+    write_synthetic_run(root, "base", "hopper-medium-v2", "iql", "none", 0, [40.0])
+    (cells,) = build_tables(load_results(root, "base"))
+    assert cells.name == "cells" and to_grid(cells).header[:3] == ["Task", "IQL", "paper (quoted)"]
+    assert cells.rows[0].cells[0].paper == paper_score("table1", "iql", False, "hopper-medium-v2")

@@ -36,8 +36,8 @@ from ocean_bench.report.provenance import describe
 from ocean_bench.report.results import DEFAULTS, LAST_N, CellKey, RolloutStats, SuiteResults
 from ocean_bench.report.stats import average_std, mean_std
 
-ROLLOUT_ORDER = ("mbpo", "ocean", "noise", "truncation")
-ALGO_ORDER = ("mopo", "combo", "rambo")
+ROLLOUT_ORDER = ("mbpo", "ocean", "noise", "truncation", "none")
+ALGO_ORDER = ("mopo", "combo", "rambo", "cql", "td3bc", "iql")
 RULES = {"final": "final score = the final evaluation row of each run",
          "last": f"score = mean of each run's last {LAST_N} evaluations (under the paper profile every "
                  "1000 steps in the last 10k, of 10 episodes each, as OfflineRL-Kit evaluates)"}
@@ -317,6 +317,8 @@ def _other_table(res: SuiteResults, keys: list[CellKey], alone: bool) -> Table:
             if k.is_default() and k.rollout in ("mbpo", "ocean"):
                 table = "table1" if k.algo == "mopo" else "table2"
                 paper = paper_score(table, k.algo, k.rollout == "ocean", task)
+            elif k.rollout == "none":  # a model-free baseline: the number Table 1 quotes
+                paper = paper_score("table1", k.algo, False, task)
             cells.append(_cell(res, k, "final", paper))
         rows.append(Row(short_task(task), cells))
     if len(tasks) > 1:
@@ -330,11 +332,13 @@ def _other_table(res: SuiteResults, keys: list[CellKey], alone: bool) -> Table:
     title = "Results by cell" if alone else "Other cells"
     caption = (f"Normalized score per task and method (OCEAN parameters other than the paper's "
                f"defaults are named); {RULES['final']}; (·) = std over seeds (ddof 0). Bold: the best cell per "
-               f"row. " + ("Paper numbers: Table 1/2 cells with the same algorithm, rollout and task. "
+               f"row. " + ("Paper numbers: Table 1/2 cells with the same algorithm, rollout and task (CQL, "
+                           "TD3+BC, IQL: the numbers Table 1 quotes from OfflineRL-Kit). "
                            if show_paper else "The paper reports none of these cells. ")
                + f"Ours: {describe(res, keys)}")
+    quoted = tuple(CellKey("", *m).method() for m in methods if m[1] == "none")
     return Table(name="cells", title=title, row_header="Task", columns=[CellKey("", *m).method() for m in methods],
-                 rows=rows, caption=caption, paper=show_paper, keys=list(keys))
+                 rows=rows, caption=caption, paper=show_paper, keys=list(keys), quoted=quoted)
 
 
 def build_tables(res: SuiteResults) -> list[Table]:

@@ -92,7 +92,7 @@ def run_single(
         (spec,) = resolve_sources([spec])
     except OceanBenchError as exc:
         _fail(exc)
-    console.print(f"[bold]{spec.run_id}[/]  task={task} algo={algo} rollout={rollout} profile={profile}")
+    console.print(f"[bold]{spec.run_id}[/]  task={task} algo={algo} rollout={spec.rollout_name} profile={profile}")
     columns = [TextColumn("{task.description:<9}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TimeRemainingColumn()]
     with Progress(*columns, console=console, disable=not sys.stdout.isatty()) as bar:

@@ -283,3 +283,24 @@ def test_td3bc_learns_hopper_medium_clearly_above_random(tmp_path):
                    final_eval_episodes=5, tail_evals=1)
     df = run(spec, tmp_path)
     assert df["normalized_score_mean"].iloc[-1] > 10
+
+
+def test_cost_estimate_and_dry_run_show_the_baselines_separately(monkeypatch):
+    """A baseline's estimate is its gradient steps at its own measured rate (no model rows); the
+    dry run prints each baseline's runs, steps and hours on a line of its own."""
+    from ocean_bench import estimate
+    from ocean_bench.cli import app
+
+    rates = {"sac_steps_per_s": 100.0, "sac_bf16_steps_per_s": 200.0, "combo_steps_per_s": 10.0,
+             "combo_bf16_steps_per_s": 20.0, "dynamics_steps_per_s": 50.0, "dynamics_bf16_steps_per_s": 100.0,
+             "model_rows_per_s": 1e5, "model_rows_bf16_per_s": 4e5, "cql_steps_per_s": 4.0,
+             "td3bc_steps_per_s": 100.0, "iql_steps_per_s": 50.0}
+    monkeypatch.setattr(estimate, "measured_rates", lambda: rates)
+    for algo, rate in (("cql", 4.0), ("td3bc", 100.0), ("iql", 50.0)):
+        spec = RunSpec(agent=AgentConfig(algo=algo), total_steps=10_000)
+        assert estimate.estimate_seconds(spec) == pytest.approx(10_000 / rate)
+    res = CliRunner().invoke(app, ["run", "suite", "table1", "--dry-run", "--only", "algo=iql", "--seeds", "1"],
+                             env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    hours = 9 * 1_000_000 / 50.0 / 3600
+    assert f"of which iql (model-free baseline): 9 runs, 9,000,000 gradient steps, {hours:.1f} CPU-hours" in res.output

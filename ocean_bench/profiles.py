@@ -33,7 +33,7 @@ PROFILES: dict[str, dict[str, dict]] = {
               "agent": {"rollout_batch_size": 2_000, "rollout_freq": 500, "bc_epochs": 2, "adv_steps": 50,
                         "actor_lr_schedule": "constant"}},
     # the CI regression suite (suites/ci.toml, `.ci/run`): the smallest scale at which MOPO learns
-    # something on halfcheetah-random (normalized ~2 at 15k steps, 9-16 at 20k), so that an algorithmic
+    # something on halfcheetah-random (MOPO: normalized 1.3-3.3 at 15k steps, 6.8-12.5 at 20k), so that an algorithmic
     # break moves the score by more than the seeds' spread; 3.5 (mbpo) to 5.5 (OCEAN) minutes per run on one core
     "ci": {"run": {"total_steps": 20_000, "eval_every": 5_000, "eval_episodes": 2, "final_eval_episodes": 5},
            "data": {"size": 50_000}, "dynamics": {"max_epochs": 20},

@@ -62,6 +62,16 @@ class EnsembleMLP(nn.Module):
         return [*self.hidden, self.out]
 
 
+def relu_mlp(in_dim: int, hidden: tuple[int, ...]) -> tuple[list[nn.Module], int]:
+    """The hidden layers of a plain MLP, [Linear, ReLU] per width, and the last width (``in_dim`` when
+    there are none): the trunk the actors share."""
+    layers, d = [], in_dim
+    for h in hidden:
+        layers += [nn.Linear(d, h), nn.ReLU()]
+        d = h
+    return layers, d
+
+
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
@@ -76,10 +86,7 @@ class TanhGaussianActor(nn.Module):
         super().__init__()
         self.hidden_bf16 = hidden_bf16
         self.squash_eps = squash_eps
-        layers, d = [], obs_dim
-        for h in hidden:
-            layers += [nn.Linear(d, h), nn.ReLU()]
-            d = h
+        layers, d = relu_mlp(obs_dim, hidden)
         self.trunk = nn.Sequential(*layers)
         self.head = nn.Linear(d, 2 * act_dim)
 

@@ -25,7 +25,7 @@ from torch import nn
 from ocean_bench import OceanBenchError
 from ocean_bench.agents.sac import TwinCritic
 from ocean_bench.config import AgentConfig, resolve_agent
-from ocean_bench.nn import EnsembleLinear, EnsembleMLP
+from ocean_bench.nn import EnsembleLinear, EnsembleMLP, relu_mlp
 
 #: IQL's reward scale for locomotion: 1000 / (max - min episode return)
 RETURN_RANGE_SCALE = 1000.0
@@ -57,10 +57,7 @@ class GaussianActor(nn.Module):
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> None:
         super().__init__()
-        layers, d = [], obs_dim
-        for h in hidden:
-            layers += [nn.Linear(d, h), nn.ReLU()]
-            d = h
+        layers, d = relu_mlp(obs_dim, hidden)
         self.net = nn.Sequential(*layers, nn.Linear(d, act_dim))
         self.log_std = nn.Parameter(torch.zeros(act_dim))
 

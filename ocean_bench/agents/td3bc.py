@@ -24,6 +24,7 @@ from torch import nn
 
 from ocean_bench.agents.sac import TwinCritic
 from ocean_bench.config import AgentConfig, resolve_agent
+from ocean_bench.nn import relu_mlp
 
 #: added to the dataset's state std before dividing (TD3+BC's normalisation)
 STATE_STD_EPS = 1e-3
@@ -34,10 +35,7 @@ class DeterministicActor(nn.Module):
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> None:
         super().__init__()
-        layers, d = [], obs_dim
-        for h in hidden:
-            layers += [nn.Linear(d, h), nn.ReLU()]
-            d = h
+        layers, d = relu_mlp(obs_dim, hidden)
         self.net = nn.Sequential(*layers, nn.Linear(d, act_dim), nn.Tanh())
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:

@@ -140,8 +140,12 @@ def test_dynamics_precision_is_validated_and_fp32_keeps_old_hashes():
     d = spec.to_dict()
     for key in NOT_HASHED:
         d.pop(key)
-    d["dynamics"].pop("precision")
-    d["agent"].pop("precision")  # the same holds for agent.precision (tests/test_sac.py)
+    from ocean_bench.config import HASHED_IF_CHANGED
+
+    assert "dynamics.precision" in HASHED_IF_CHANGED
+    for key in HASHED_IF_CHANGED:  # agent.precision (tests/test_sac.py), the model-free baselines' fields
+        section, name = key.split(".")
+        d[section].pop(name)
     import hashlib
     import json
 

@@ -117,7 +117,8 @@ RANGES = {
     "agent.cql_alpha_lr": "> 0", "agent.adv_weight": ">= 0", "agent.adv_update_freq": ">= 0",
     "agent.adv_steps": ">= 1", "agent.adv_batch_size": ">= 1", "agent.adv_rollout_length": ">= 1",
     "agent.adv_lr": "> 0", "agent.bc_epochs": ">= 0", "agent.bc_batch_size": ">= 1", "agent.bc_lr": "> 0",
-    "agent.squash_eps": ">= 0", "agent.combo_actor_hidden": ">= 1",
+    "agent.squash_eps": ">= 0", "agent.combo_actor_hidden": ">= 1", "agent.policy_freq": ">= 1",
+    "agent.iql_expectile": "(0, 1)",
     "rollout.n": ">= 1", "rollout.delta": "> 0", "rollout.u_T": ">= 0", "rollout.lam": "> 0",
     "seed": ">= 0", "total_steps": ">= 1", "eval_every": ">= 1", "eval_episodes": ">= 1",
     "final_eval_episodes": ">= 1", "checkpoint_every": ">= 1", "tail_evals": ">= 1", "tail_eval_every": ">= 1",
@@ -353,10 +354,6 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         check_precision("agent precision", self.precision)
-        if self.policy_freq < 1:
-            raise OceanBenchError(f"policy_freq must be >= 1, got {self.policy_freq}")
-        if not 0.0 < self.iql_expectile < 1.0:
-            raise OceanBenchError(f"iql_expectile must be in (0, 1), got {self.iql_expectile}")
         check_choice("actor_lr_schedule", self.actor_lr_schedule, LR_SCHEDULES, none_ok=True)
         check_choice("bc_objective", self.bc_objective, ("mse", "nll"))
         check_choice("cql_logsumexp", self.cql_logsumexp, ("per_repeat", "all"))

@@ -187,10 +187,10 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
 
     report("data", 0, 1)
     model_free = spec.agent.algo in MODEL_FREE
+    dyn_cfg = None if model_free else resolve_dynamics(spec.dynamics, spec.agent.algo)
     ds = load_dataset(spec.data, rebuild=True)  # an unreadable cache file is generated again, under its lock
     # the dynamics holdout needs >= 1 row and so does its training split; a model-free run, 2 rows
-    ds.check_trainable(2 if model_free else
-                       math.ceil(1 / resolve_dynamics(spec.dynamics, spec.agent.algo).holdout_ratio) + 1)
+    ds.check_trainable(2 if model_free else math.ceil(1 / dyn_cfg.holdout_ratio) + 1)
     eval_env = eval_env_spec(task.name, ds.source, ds.meta.get("env_spec"))  # the env that made the data
     report("data", 1, 1)
 
@@ -199,7 +199,7 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     else:
         model_seed = 0 if spec.dynamics.share_across_seeds else spec.seed
         ensemble, dyn_record = get_ensemble(
-            ds, resolve_dynamics(spec.dynamics, spec.agent.algo), model_seed, task.obs_dim, task.act_dim, dev,
+            ds, dyn_cfg, model_seed, task.obs_dim, task.act_dim, dev,
             progress=lambda epoch, mse: report("dynamics", epoch, spec.dynamics.max_epochs or 0))
         model = DynamicsModel(ensemble, termination_fn(task.env, spec.rollout.model_termination),
                               precision=spec.rollout.model_precision,
@@ -237,12 +237,11 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
         agent.pretrain(real, gen)
     # u_max (Algorithm 1, line 3): from the trained model, once; a resumed run keeps the value it had
     # (the checkpoint's model may since have been changed by RAMBO's adversarial updates). Uses no RNG.
-    if model_free:
-        pass
-    elif state is not None and "u_max" in state:
-        strategy.u_max = json.loads(state["u_max"])
-    else:
-        strategy.prepare(model, real.data["observations"], real.data["actions"])
+    if not model_free:
+        if state is not None and "u_max" in state:
+            strategy.u_max = json.loads(state["u_max"])
+        else:
+            strategy.prepare(model, real.data["observations"], real.data["actions"])
     resumed_from = first_step - 1
 
     loss_sum: dict[str, torch.Tensor] = {}
@@ -251,12 +250,7 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     envs = EnvPool(eval_env)
     t_setup = time.perf_counter() - t0
     for step in range(first_step, spec.total_steps + 1):
-        if model_free:
-            tu = time.perf_counter()
-            batch = real.sample(a.batch_size, gen)
-            agent.set_step(step, spec.total_steps)
-            losses = agent.update(batch)
-        elif (step - 1) % settings["rollout_freq"] == 0:
+        if not model_free and (step - 1) % settings["rollout_freq"] == 0:
             tr = time.perf_counter()
             start = real.sample(a.rollout_batch_size, gen)["observations"]
             trans, stats = strategy.rollout(start, agent.rollout_policy, model, gen)
@@ -264,15 +258,17 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
             fake.add(trans)
             refills.append(stats)
             timing["rollout_s"] += time.perf_counter() - tr
-        if not model_free:
-            tu = time.perf_counter()
+        tu = time.perf_counter()
+        if model_free:
+            batch = real.sample(a.batch_size, gen)
+        else:
             rb, fb = real.sample(n_real, gen), fake.sample(n_fake, gen)
             batch = {k: torch.cat([rb[k], fb[k]]) for k in rb}
-            agent.set_step(step, spec.total_steps)
-            losses = agent.update(batch)
-            if agent.update_model(step, model, real, gen) and spec.rollout.refresh_u_max:
-                # the model changed (RAMBO) and the run asks for u_max under the current model
-                strategy.prepare(model, real.data["observations"], real.data["actions"])
+        agent.set_step(step, spec.total_steps)
+        losses = agent.update(batch)
+        if not model_free and agent.update_model(step, model, real, gen) and spec.rollout.refresh_u_max:
+            # the model changed (RAMBO) and the run asks for u_max under the current model
+            strategy.prepare(model, real.data["observations"], real.data["actions"])
         for k in (*LOSS_KEYS, *EXTRA_LOSS_KEYS):
             if k in losses:
                 loss_sum[k] = loss_sum.get(k, 0.0) + losses[k]

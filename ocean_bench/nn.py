@@ -1,8 +1,10 @@
-"""The networks: batched ensemble layers (the dynamics model, the twin critics) and the tanh-Gaussian
-actor (SAC's policy, and the behaviour snapshots the built-in datasets are rolled out with)."""
+"""The networks: batched ensemble layers (the dynamics model, the critics, a population's actors) and
+the tanh-Gaussian actor: :class:`EnsembleTanhGaussianActor` is SAC's policy for P seeds at once,
+:class:`TanhGaussianActor` the single one the behaviour snapshots (built-in datasets) are kept as."""
 
 from __future__ import annotations
 
+import copy
 import math
 
 import torch
@@ -62,6 +64,17 @@ class EnsembleMLP(nn.Module):
         return [*self.hidden, self.out]
 
 
+def stack_members(parts: list[nn.Module]) -> nn.Module:
+    """One module whose every parameter and buffer is the concatenation, along the first (member) axis,
+    of those of ``parts`` (same class and sizes): a population of P networks of k members each becomes
+    one of P * k members, part p's members at p * k .. p * k + k - 1."""
+    out = copy.deepcopy(parts[0])
+    with torch.no_grad():
+        for name, t in [*out.named_parameters(), *out.named_buffers()]:
+            t.set_(torch.cat([dict([*m.named_parameters(), *m.named_buffers()])[name] for m in parts]))
+    return out
+
+
 def relu_mlp(in_dim: int, hidden: tuple[int, ...]) -> tuple[list[nn.Module], int]:
     """The hidden layers of a plain MLP, [Linear, ReLU] per width, and the last width (``in_dim`` when
     there are none): the trunk the actors share."""
@@ -101,14 +114,44 @@ class TanhGaussianActor(nn.Module):
         mu, log_std = self.gaussian(obs)
         if deterministic:
             return None, None, torch.tanh(mu)
-        std = log_std.exp()
         eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
-        pre = mu + std * eps
-        action = torch.tanh(pre)
-        # log N(pre; mu, std) - sum log(1 - tanh(pre)^2)
-        log_prob = (-0.5 * eps.square() - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        if self.squash_eps > 0:
-            log_prob = log_prob - torch.log(1 - action.square() + self.squash_eps).sum(-1)
-        else:
-            log_prob = log_prob - (2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1)
-        return action, log_prob, torch.tanh(mu)
+        return (*squashed_sample(mu, log_std, eps, self.squash_eps), torch.tanh(mu))
+
+
+def squashed_sample(mu: torch.Tensor, log_std: torch.Tensor, eps: torch.Tensor,
+                    squash_eps: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """a = tanh(mu + std * eps) (..., A) and its log-density (...,): log N(pre; mu, std) minus the tanh
+    correction sum log(1 - a^2 + squash_eps), or the exact 2 (log 2 - pre - softplus(-2 pre)) with 0."""
+    pre = mu + log_std.exp() * eps
+    action = torch.tanh(pre)
+    log_prob = (-0.5 * eps.square() - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+    if squash_eps > 0:
+        return action, log_prob - torch.log(1 - action.square() + squash_eps).sum(-1)
+    return action, log_prob - (2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1)
+
+
+class EnsembleTanhGaussianActor(nn.Module):
+    """P tanh-Gaussian actors (one per seed of a population) as one P-member ReLU MLP whose output is
+    the mean and log-std (clamped to [-5, 2]) of the pre-tanh Gaussian; the same architecture and
+    squashing as :class:`TanhGaussianActor`. ``hidden_bf16``: hidden matmuls in bf16, the head fp32."""
+
+    def __init__(self, members: int, obs_dim: int, act_dim: int, hidden: tuple[int, ...],
+                 hidden_bf16: bool = False, squash_eps: float = 0.0) -> None:
+        super().__init__()
+        self.squash_eps = squash_eps
+        self.net = EnsembleMLP(members, obs_dim, 2 * act_dim, hidden, nn.ReLU, hidden_bf16=hidden_bf16)
+
+    def gaussian(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """obs (P, B, obs_dim) -> mean, clamped log-std (P, B, A) of the pre-tanh Gaussian."""
+        mu, log_std = self.net(obs).chunk(2, dim=-1)
+        return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def forward(self, obs: torch.Tensor, rng=None, deterministic: bool = False):
+        """obs (P, B, obs_dim) -> sampled action (P, B, A), its log-prob (P, B), deterministic action
+        (P, B, A); the noise from ``rng`` (a :class:`~ocean_bench.rng.SeedGenerators` of the P seeds).
+        ``deterministic``: only the last, no random draw (the first two are None)."""
+        mu, log_std = self.gaussian(obs)
+        if deterministic:
+            return None, None, torch.tanh(mu)
+        eps = rng.randn(*mu.shape[1:], dtype=mu.dtype)
+        return (*squashed_sample(mu, log_std, eps, self.squash_eps), torch.tanh(mu))

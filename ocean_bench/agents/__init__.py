@@ -11,31 +11,32 @@ from ocean_bench import OceanBenchError
 from ocean_bench.config import ALGOS, AgentConfig
 
 
-def make_agent(cfg: AgentConfig, obs_dim: int, act_dim: int, settings: dict, device: str = "cpu"):
-    """The agent for ``cfg.algo`` (one of ``ALGOS``); ``settings``: the run's resolved per-task values
-    (see :func:`ocean_bench.train.resolved_settings`)."""
+def make_agent(cfg: AgentConfig, obs_dim: int, act_dim: int, settings: dict, device: str = "cpu",
+               seeds: list[int] | tuple[int, ...] = (0,)):
+    """The agent for ``cfg.algo`` (one of ``ALGOS``) for a population of ``seeds`` (one: a single run);
+    ``settings``: the run's resolved per-task values (see :func:`ocean_bench.train.resolved_settings`)."""
     if cfg.algo == "mopo":
         from ocean_bench.agents.mopo import MOPO
 
-        return MOPO(cfg, obs_dim, act_dim, settings["penalty_coef"], device)
+        return MOPO(cfg, obs_dim, act_dim, settings["penalty_coef"], device, seeds=seeds)
     if cfg.algo == "combo":
         from ocean_bench.agents.combo import COMBO
 
-        return COMBO(cfg, obs_dim, act_dim, settings["cql_weight"], settings["real_ratio"], device)
+        return COMBO(cfg, obs_dim, act_dim, settings["cql_weight"], settings["real_ratio"], device, seeds=seeds)
     if cfg.algo == "rambo":
         from ocean_bench.agents.rambo import RAMBO
 
-        return RAMBO(cfg, obs_dim, act_dim, settings["adv_weight"], settings["rollout_length"], device)
+        return RAMBO(cfg, obs_dim, act_dim, settings["adv_weight"], settings["rollout_length"], device, seeds=seeds)
     if cfg.algo == "cql":
         from ocean_bench.agents.cql import CQL
 
-        return CQL(cfg, obs_dim, act_dim, settings["cql_weight"], device)
+        return CQL(cfg, obs_dim, act_dim, settings["cql_weight"], device, seeds=seeds)
     if cfg.algo == "td3bc":
         from ocean_bench.agents.td3bc import TD3BC
 
-        return TD3BC(cfg, obs_dim, act_dim, device)
+        return TD3BC(cfg, obs_dim, act_dim, device, seeds=seeds)
     if cfg.algo == "iql":
         from ocean_bench.agents.iql import IQL
 
-        return IQL(cfg, obs_dim, act_dim, device)
+        return IQL(cfg, obs_dim, act_dim, device, seeds=seeds)
     raise OceanBenchError(f"unknown algo {cfg.algo!r}; valid: {', '.join(ALGOS)}")

@@ -13,10 +13,10 @@ class MOPO(SAC):
     """The penalty uses ``penalty_estimator`` (SAC's default: max aleatoric, as in MOPO)."""
 
     def __init__(self, cfg: AgentConfig, obs_dim: int, act_dim: int, penalty_coef: float,
-                 device: str = "cpu") -> None:
-        super().__init__(cfg, obs_dim, act_dim, device)
+                 device: str = "cpu", seeds: list[int] | tuple[int, ...] = (0,)) -> None:
+        super().__init__(cfg, obs_dim, act_dim, device, seeds=seeds)
         self.penalty_coef = penalty_coef
 
     def model_reward(self, rewards: torch.Tensor, uncertainty: torch.Tensor) -> torch.Tensor:
-        """(M,), (M,) -> (M,) penalised reward stored in the model buffer."""
+        """(P, M), (P, M) -> (P, M) penalised reward stored in the model buffer."""
         return rewards - self.penalty_coef * uncertainty

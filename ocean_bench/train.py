@@ -2,7 +2,9 @@
 
 Every ``rollout_freq`` gradient steps the model buffer is refilled by the rollout strategy from
 ``rollout_batch_size`` dataset states; each gradient step mixes ``real_ratio`` real and the rest
-model transitions; every ``eval_every`` steps the deterministic policy is evaluated. The model-free
+model transitions; every ``eval_every`` steps the deterministic policy is evaluated. The seeds of one
+cell train together as a population (:func:`run_population`): one batched agent, one shared dynamics
+model, each seed's random draws from its own generators, each seed's rows and files its own. The model-free
 baselines (``MODEL_FREE``) run the same loop without a dynamics model: no ensemble is trained or
 loaded, nothing is rolled out, every batch is drawn from the dataset.
 """
@@ -35,6 +37,8 @@ from ocean_bench.dynamics.ensemble import DynamicsModel
 from ocean_bench.dynamics.train import get_ensemble
 from ocean_bench.envs import eval_env_spec, termination_fn
 from ocean_bench.evaluate import EnvPool, evaluate
+from ocean_bench.population import member_state, merge_states
+from ocean_bench.rng import SeedGenerators
 from ocean_bench.rollout import make_rollout
 from ocean_bench.store import StoreWriteError, check_writable, write_manifest, write_run, write_samples
 
@@ -52,19 +56,8 @@ class RunDiverged(OceanBenchError):
 
 
 #: the summed losses are checked for NaN/inf every this many steps (one host sync each time, not one per
-#: step): a sum is non-finite as soon as one step's loss was, so a diverged run stops within this many steps
+#: step): a sum is non-finite as soon as one step's loss was, so a diverged seed stops within this many steps
 FINITE_CHECK_EVERY = 100
-
-
-def _check_finite_losses(spec: RunSpec, step: int, loss_sum: dict) -> None:
-    keys = [k for k in LOSS_KEYS if k in loss_sum]
-    if not keys:
-        return
-    sums = torch.stack([torch.as_tensor(loss_sum[k], dtype=torch.float32) for k in keys])
-    finite = torch.isfinite(sums)
-    if not bool(finite.all()):
-        bad = [k for k, ok in zip(keys, finite.tolist()) if not ok]
-        raise RunDiverged(f"run {spec.run_id} diverged at step {step}: non-finite {', '.join(bad)}")
 
 
 def resolved_settings(spec: RunSpec) -> dict:
@@ -122,43 +115,106 @@ def checkpoint_path(root: Path, spec: RunSpec) -> Path:
     return Path(root) / spec.suite / "_checkpoints" / f"{spec.run_id}.pt"
 
 
+#: the memory a population's model buffers may take (fp32 rows of every seed together)
+POPULATION_MEMORY_BYTES = 8 * 2**30
+MAX_POPULATION = 64
+
+
+def population_of(spec: RunSpec) -> tuple:
+    """What seeds must share to train as one population: everything but the seed."""
+    d = spec.to_dict()
+    d.pop("seed")
+    return tuple(sorted((k, json.dumps(v, sort_keys=True, default=str)) for k, v in d.items()))
+
+
+def max_population(spec: RunSpec) -> int:
+    """The most seeds ``spec`` may train with in one process: 1 for RAMBO (its adversarial update
+    changes the dynamics model of one seed) and for seeds with their own dynamics model
+    (``dynamics.share_across_seeds`` false); else as many as whose model buffers fit
+    ``POPULATION_MEMORY_BYTES``."""
+    if spec.agent.algo == "rambo" or (spec.agent.algo not in MODEL_FREE and not spec.dynamics.share_across_seeds):
+        return 1
+    if spec.agent.algo in MODEL_FREE:
+        return MAX_POPULATION
+    settings, task = resolved_settings(spec), get_task(spec.data.task)
+    rows = spec.agent.rollout_batch_size * settings["rollout_length"] * settings["model_retain_rollouts"]
+    row_bytes = 4 * (2 * task.obs_dim + task.act_dim + 2)
+    return max(1, min(MAX_POPULATION, POPULATION_MEMORY_BYTES // max(1, rows * row_bytes)))
+
+
 def run(spec: RunSpec, results_root: Path, progress: Callable[[str, int, int], None] | None = None) -> pd.DataFrame:
-    """Train one run end to end and write its Parquet file and manifest. Returns the rows.
+    """Train one run end to end (a population of one) and write its Parquet file and manifest.
+    Returns its rows; raises what made it fail (the manifest says failed)."""
+    cb = None if progress is None else (lambda s, phase, done, total: progress(phase, done, total))
+    out = run_population([spec], results_root, cb)[spec.run_id]
+    if isinstance(out, BaseException):
+        raise out
+    return out
 
-    Resumes from ``<root>/<suite>/_checkpoints/<run_id>.pt`` when an earlier attempt left one (the
-    numbers are then the same as without the interruption). ``progress(phase, done, total)`` is
-    called as work advances (phase: data, dynamics, train)."""
-    check_writable(results_root, spec.suite)
-    manifest = base_manifest(spec)
-    manifest["pid"] = os.getpid()
-    write_manifest(results_root, spec.suite, spec.run_id, manifest)
-    ckpt = checkpoint_path(results_root, spec)
+
+def run_population(specs: list[RunSpec], results_root: Path,
+                   progress: Callable[[RunSpec, str, int, int], None] | None = None) -> dict:
+    """Train ``specs`` -- seeds of one cell (:func:`population_of` equal) -- as one population in this
+    process, and write each seed's Parquet file and manifest as a run of its own.
+
+    Returns run_id -> its rows (DataFrame), or the exception that failed that seed (a seed that
+    diverges fails alone; its companions go on). An error of the whole population (bad data, an
+    interrupt) marks every seed failed and is raised. Resumes from the seeds'
+    ``<root>/<suite>/_checkpoints/<run_id>.pt`` when every seed has one at the same step (the
+    numbers are then the same as without the interruption). ``progress(spec, phase, done, total)``
+    is called for every seed as work advances (phase: data, dynamics, train)."""
+    specs = sorted(specs, key=lambda s: s.seed)
+    if len({population_of(s) for s in specs}) != 1 or len({s.seed for s in specs}) != len(specs):
+        raise OceanBenchError("a population is seeds of one cell: the specs must differ in their seed only")
+    check_writable(results_root, specs[0].suite)
+    manifests = {}
+    for spec in specs:
+        manifests[spec.run_id] = base_manifest(spec) | {"pid": os.getpid(), "population": [s.seed for s in specs]}
+        write_manifest(results_root, spec.suite, spec.run_id, manifests[spec.run_id])
+    ckpts = [checkpoint_path(results_root, s) for s in specs]
     try:
-        df, extra = _train(spec, progress, ckpt)
-        samples = extra.pop("samples")
-        write_samples(results_root, spec.suite, spec.run_id, samples)
-        write_run(results_root, spec.suite, spec.run_id, df)  # the Parquet first, then the manifest says done
+        outcomes = _train(specs, progress, ckpts)
     except BaseException as exc:
-        manifest.update(status="failed", error=f"{type(exc).__name__}: {exc}", finished=time.time())
-        try:
-            write_manifest(results_root, spec.suite, spec.run_id, manifest)
-        except StoreWriteError:
-            pass  # the first error is the one to see; the manifest stays "running" (then "interrupted")
+        for spec in specs:
+            _write_failed(results_root, spec, manifests[spec.run_id], exc)
         raise
-    manifest.update(status="done", finished=time.time(), **extra)
-    write_manifest(results_root, spec.suite, spec.run_id, manifest)
-    ckpt.unlink(missing_ok=True)
-    return df
+    results: dict = {}
+    for spec, ckpt, (df, extra) in zip(specs, ckpts, outcomes):
+        man = manifests[spec.run_id]
+        if isinstance(df, BaseException):
+            _write_failed(results_root, spec, man, df)
+            results[spec.run_id] = df
+            continue
+        try:
+            write_samples(results_root, spec.suite, spec.run_id, extra.pop("samples"))
+            write_run(results_root, spec.suite, spec.run_id, df)  # the Parquet first, then the manifest says done
+        except BaseException as exc:
+            _write_failed(results_root, spec, man, exc)
+            raise
+        man.update(status="done", finished=time.time(), **extra)
+        write_manifest(results_root, spec.suite, spec.run_id, man)
+        ckpt.unlink(missing_ok=True)
+        results[spec.run_id] = df
+    return results
 
 
-def _save_checkpoint(path: Path, step: int, rows: list[dict], elapsed: float, agent, model, fake: ReplayBuffer,
-                     gen: torch.Generator, timing: dict, u_max: float | None) -> None:
-    """Everything needed to continue bit-for-bit: tensors and plain values only (weights_only loads).
-    ``model`` None: a model-free run (no ensemble to keep)."""
+def _write_failed(root: Path, spec: RunSpec, manifest: dict, exc: BaseException) -> None:
+    manifest.update(status="failed", error=f"{type(exc).__name__}: {exc}", finished=time.time())
+    try:
+        write_manifest(root, spec.suite, spec.run_id, manifest)
+    except StoreWriteError:
+        pass  # the first error is the one to see; the manifest stays "running" (then "interrupted")
+
+
+def _save_checkpoint(path: Path, p: int, P: int, step: int, rows: list[dict], elapsed: float, agent, model,
+                     fake: ReplayBuffer, data_rng: SeedGenerators, timing: dict, u_max, failed: str | None) -> None:
+    """Seed p's own state (its slice of the population's): everything needed to continue bit-for-bit,
+    tensors and plain values only (weights_only loads). ``model`` None: a model-free run."""
     blob = {"step": step, "rows": json.dumps(rows), "elapsed": elapsed, "timing": json.dumps(timing),
-            "agent": agent.state_dict(), "ensemble": model.ensemble.state_dict() if model is not None else {},
-            "fake": {"data": fake.data, "size": fake.size, "ptr": fake.ptr},
-            "torch_rng": torch.get_rng_state(), "gen_rng": gen.get_state(), "u_max": json.dumps(u_max)}
+            "agent": member_state(agent.state_dict(), p, P),
+            "ensemble": model.ensemble.state_dict() if model is not None else {},
+            "fake": member_state(fake.state_dict(), p, P), "data_rng": data_rng.get_state()[p],
+            "u_max": u_max if u_max is not None else torch.tensor(math.nan), "failed": json.dumps(failed)}
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     torch.save(blob, tmp)
@@ -169,21 +225,91 @@ def _load_checkpoint(path: Path, dev: str) -> dict | None:
     if not path.exists():
         return None
     try:
-        return torch.load(path, map_location=dev, weights_only=True)
+        blob = torch.load(path, map_location=dev, weights_only=True)
+        if "data_rng" not in blob:
+            raise KeyError("data_rng")  # a checkpoint of an older layout
+        return blob
     except Exception as exc:  # a torn or foreign file: say so and start over rather than guess
         print(f"warning: checkpoint {path} is unreadable ({type(exc).__name__}); starting the run from step 0",
               file=sys.stderr)
         return None
 
 
-def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.DataFrame, dict]:
+def _load_population(paths: list[Path], dev: str) -> list[dict] | None:
+    """Every seed's checkpoint, when all have one at the same step; else None (start from step 0)."""
+    states = [_load_checkpoint(p, dev) for p in paths]
+    if all(s is None for s in states):
+        return None
+    steps = {s["step"] if s is not None else None for s in states}
+    if len(steps) != 1:
+        print(f"warning: the seeds' checkpoints are at different steps ({', '.join(map(str, sorted(steps, key=str)))});"
+              " the population starts from step 0", file=sys.stderr)
+        return None
+    return states
+
+
+class _Population:
+    """Per-seed bookkeeping of a population: rows, running loss sums, refill statistics, failures."""
+
+    def __init__(self, specs: list[RunSpec]) -> None:
+        self.specs = specs
+        self.rows: list[list[dict]] = [[] for _ in specs]
+        self.failed: list[str | None] = [None] * len(specs)
+        self.reset()
+
+    def reset(self) -> None:
+        self.loss_sum: dict[str, torch.Tensor] = {}
+        self.loss_n = 0
+        self.refills: list[dict[str, torch.Tensor]] = []
+
+    def add_losses(self, losses: dict) -> None:
+        for k in (*LOSS_KEYS, *EXTRA_LOSS_KEYS):
+            if k in losses:
+                self.loss_sum[k] = self.loss_sum.get(k, 0.0) + losses[k]
+        self.loss_n += 1
+
+    def check_finite(self, step: int) -> None:
+        """Marks failed every seed whose summed losses are no longer finite (one host sync)."""
+        keys = [k for k in LOSS_KEYS if k in self.loss_sum]
+        if not keys:
+            return
+        finite = torch.isfinite(torch.stack([self.loss_sum[k].float() for k in keys])).cpu()
+        for p in range(len(self.specs)):
+            if self.failed[p] is None and not bool(finite[:, p].all()):
+                bad = [k for k, ok in zip(keys, finite[:, p].tolist()) if not ok]
+                self.failed[p] = f"run {self.specs[p].run_id} diverged at step {step}: non-finite {', '.join(bad)}"
+
+    def losses_now(self) -> list[dict[str, float]]:
+        """Per seed: the mean of each loss since the last evaluation (NaN for keys the agent lacks)."""
+        means = {k: (self.loss_sum[k] / self.loss_n).float().cpu().tolist() for k in self.loss_sum}
+        return [{k: means[k][p] if k in means else math.nan for k in (*LOSS_KEYS, *EXTRA_LOSS_KEYS)}
+                for p in range(len(self.specs))]
+
+    def rollout_now(self) -> list[dict[str, float]]:
+        """Per seed: each rollout statistic averaged over the refills since the last evaluation
+        (ignoring NaN, e.g. quantiles of a refill that stored nothing)."""
+        P = len(self.specs)
+        if not self.refills:
+            return [{k: math.nan for k in ROLLOUT_KEYS} for _ in range(P)]
+        table = {k: torch.stack([r[k].float().expand(P) for r in self.refills]).nanmean(0).cpu().tolist()
+                 for k in ROLLOUT_KEYS}
+        return [{k: table[k][p] for k in ROLLOUT_KEYS} for p in range(P)]
+
+
+def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path]) -> list[tuple]:
+    """Train the population; per seed (rows DataFrame, manifest extras) or (exception, None)."""
     t0 = time.perf_counter()
-    dev = spec.device
-    report = progress or (lambda phase, done, total: None)
+    spec = specs[0]  # every field but the seed is the same for all
+    P, seeds, dev = len(specs), [s.seed for s in specs], spec.device
+
+    def report(phase, done, total):
+        if progress is not None:
+            for s in specs:
+                progress(s, phase, done, total)
+
     task = get_task(spec.data.task)
     settings = resolved_settings(spec)
-    torch.manual_seed(spec.seed)
-    gen = torch.Generator(device=dev).manual_seed(spec.seed)
+    data_rng = SeedGenerators(seeds, dev)
 
     report("data", 0, 1)
     model_free = spec.agent.algo in MODEL_FREE
@@ -197,6 +323,9 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
     if model_free:
         model, strategy, dyn_record = None, None, None
     else:
+        if not spec.dynamics.share_across_seeds and P > 1:
+            raise OceanBenchError("seeds with their own dynamics model (share_across_seeds false) "
+                                  "train one per process")
         model_seed = 0 if spec.dynamics.share_across_seeds else spec.seed
         ensemble, dyn_record = get_ensemble(
             ds, dyn_cfg, model_seed, task.obs_dim, task.act_dim, dev,
@@ -204,115 +333,130 @@ def _train(spec: RunSpec, progress, ckpt_path: Path | None = None) -> tuple[pd.D
         model = DynamicsModel(ensemble, termination_fn(task.env, spec.rollout.model_termination),
                               precision=spec.rollout.model_precision,
                               uncertainty_scope=spec.rollout.uncertainty_scope)
-    torch.manual_seed(spec.seed)  # the run's RNG does not depend on whether the model was cached
 
-    agent = make_agent(spec.agent, task.obs_dim, task.act_dim, settings, dev)
+    agent = make_agent(spec.agent, task.obs_dim, task.act_dim, settings, dev, seeds=seeds)
     a = spec.agent
     if model_free:
         settings.update(agent.fit_dataset(ds))  # no RNG: the same on a fresh and a resumed start
-        fake = ReplayBuffer(0, task.obs_dim, task.act_dim, dev)
+        fake = ReplayBuffer(0, task.obs_dim, task.act_dim, dev, population=P)
     else:
         strategy = make_rollout(spec.rollout, settings["rollout_length"], agent.penalty_estimator)
         fake = ReplayBuffer(a.rollout_batch_size * settings["rollout_length"] * settings["model_retain_rollouts"],
-                            task.obs_dim, task.act_dim, dev)
+                            task.obs_dim, task.act_dim, dev, population=P)
     real = ReplayBuffer.from_dataset(ds, dev)
     n_real = int(a.batch_size * settings["real_ratio"])
     n_fake = a.batch_size - n_real
     ckpt_every = spec.checkpoint_every or spec.eval_every
 
-    rows: list[dict] = []
+    pop = _Population(specs)
     timing = {"rollout_s": 0.0, "update_s": 0.0, "eval_s": 0.0}
     first_step, elapsed_before = 1, 0.0
-    state = _load_checkpoint(ckpt_path, dev) if ckpt_path is not None else None
-    if state is not None:
-        agent.load_state_dict(state["agent"])
+    states = _load_population(ckpt_paths, dev)
+    if states is not None:
+        agent.load_state_dict(merge_states([s["agent"] for s in states]))
         if model is not None:
-            model.ensemble.load_state_dict(state["ensemble"])
-        fake.data, fake.size, fake.ptr = state["fake"]["data"], state["fake"]["size"], state["fake"]["ptr"]
-        rows, timing = json.loads(state["rows"]), json.loads(state["timing"])
-        first_step, elapsed_before = state["step"] + 1, state["elapsed"]
-        torch.set_rng_state(state["torch_rng"])
-        gen.set_state(state["gen_rng"])
+            model.ensemble.load_state_dict(states[0]["ensemble"])
+        fake.load_state_dict(merge_states([s["fake"] for s in states]))
+        pop.rows = [json.loads(s["rows"]) for s in states]
+        pop.failed = [json.loads(s["failed"]) for s in states]
+        timing = json.loads(states[0]["timing"])
+        first_step, elapsed_before = states[0]["step"] + 1, states[0]["elapsed"]
+        data_rng.set_state([s["data_rng"] for s in states])
     elif not model_free:
-        agent.pretrain(real, gen)
+        agent.pretrain(real, data_rng)
     # u_max (Algorithm 1, line 3): from the trained model, once; a resumed run keeps the value it had
     # (the checkpoint's model may since have been changed by RAMBO's adversarial updates). Uses no RNG.
     if not model_free:
-        if state is not None and "u_max" in state:
-            strategy.u_max = json.loads(state["u_max"])
+        if states is not None and not bool(torch.isnan(states[0]["u_max"]).all()):
+            strategy.u_max = states[0]["u_max"]
         else:
-            strategy.prepare(model, real.data["observations"], real.data["actions"])
+            strategy.prepare(model, real.data["observations"][0, :real.capacity],
+                             real.data["actions"][0, :real.capacity])
     resumed_from = first_step - 1
 
-    loss_sum: dict[str, torch.Tensor] = {}
-    loss_n = 0
-    refills: list[dict] = []
     envs = EnvPool(eval_env)
     t_setup = time.perf_counter() - t0
     for step in range(first_step, spec.total_steps + 1):
         if not model_free and (step - 1) % settings["rollout_freq"] == 0:
             tr = time.perf_counter()
-            start = real.sample(a.rollout_batch_size, gen)["observations"]
-            trans, stats = strategy.rollout(start, agent.rollout_policy, model, gen)
+            start = real.sample(a.rollout_batch_size, data_rng)["observations"]
+            trans, stats = strategy.rollout(start, agent.rollout_policy, model, data_rng)
             trans["rewards"] = agent.model_reward(trans["rewards"], trans["uncertainty"])
-            fake.add(trans)
-            refills.append(stats)
+            fake.add(trans, trans["valid"])
+            pop.refills.append(stats)
             timing["rollout_s"] += time.perf_counter() - tr
         tu = time.perf_counter()
         if model_free:
-            batch = real.sample(a.batch_size, gen)
+            batch = real.sample(a.batch_size, data_rng)
         else:
-            rb, fb = real.sample(n_real, gen), fake.sample(n_fake, gen)
-            batch = {k: torch.cat([rb[k], fb[k]]) for k in rb}
+            rb, fb = real.sample(n_real, data_rng), fake.sample(n_fake, data_rng)
+            batch = {k: torch.cat([rb[k], fb[k]], dim=1) for k in rb}
         agent.set_step(step, spec.total_steps)
         losses = agent.update(batch)
-        if not model_free and agent.update_model(step, model, real, gen) and spec.rollout.refresh_u_max:
+        if not model_free and agent.update_model(step, model, real, data_rng) and spec.rollout.refresh_u_max:
             # the model changed (RAMBO) and the run asks for u_max under the current model
-            strategy.prepare(model, real.data["observations"], real.data["actions"])
-        for k in (*LOSS_KEYS, *EXTRA_LOSS_KEYS):
-            if k in losses:
-                loss_sum[k] = loss_sum.get(k, 0.0) + losses[k]
-        loss_n += 1
+            strategy.prepare(model, real.data["observations"][0, :real.capacity],
+                             real.data["actions"][0, :real.capacity])
+        pop.add_losses(losses)
         if step % FINITE_CHECK_EVERY == 0:
-            _check_finite_losses(spec, step, loss_sum)
+            pop.check_finite(step)
+            if all(pop.failed):
+                break  # every seed diverged: nothing left to train
         timing["update_s"] += time.perf_counter() - tu
         final = step == spec.total_steps
         tail = in_tail(spec, step)
         if step % spec.eval_every == 0 or final or tail:
-            te = time.perf_counter()
-            episodes = spec.final_eval_episodes if final else spec.eval_episodes
-            ev = evaluate(lambda o: agent.act(o, deterministic=True), task, episodes,
-                          seed=10_000 * (spec.seed + 1) + step, env=envs, device=dev)
-            timing["eval_s"] += time.perf_counter() - te
-            losses_now = {k: float(loss_sum[k]) / loss_n if k in loss_sum else math.nan
-                          for k in (*LOSS_KEYS, *EXTRA_LOSS_KEYS)}
-            # a key the agent does not report (TD3+BC and IQL have no temperature) stays NaN
-            bad = [k for k in LOSS_KEYS if k in loss_sum and not math.isfinite(losses_now[k])]
-            diag = agent.diagnostics()
-            losses_now.update({k: float(diag.get(k, math.nan)) for k in DIAGNOSTIC_KEYS})
-            if bad or not math.isfinite(ev["return_mean"]):
-                raise RunDiverged(f"run {spec.run_id} diverged at step {step}: non-finite {', '.join(bad) or 'return'}")
-            roll = {k: _mean_finite([r[k] for r in refills]) for k in ROLLOUT_KEYS}
-            elapsed = elapsed_before + time.perf_counter() - t0
-            row = _row(spec, ds, eval_env, step, final, episodes, ev, losses_now, roll, dyn_record, elapsed,
-                       settings)
-            # Tables 3-4's statistic: tail evaluations of eval_episodes each; the final one's first
-            # eval_episodes episodes (episode i is seeded seed + i, so they are a normal evaluation)
-            tail_score = float(np.mean(ev["normalized_episodes"][:spec.eval_episodes]))
-            rows.append({**row, "tail": tail, "tail_score": tail_score if tail else math.nan})
-            loss_sum = {}
-            loss_n, refills = 0, []
-            if ckpt_path is not None and not final and step % ckpt_every == 0:
-                _save_checkpoint(ckpt_path, step, rows, elapsed, agent, model, fake, gen, timing,
-                                 strategy.u_max if strategy is not None else None)
+            _evaluate(specs, pop, agent, task, ds, eval_env, envs, step, final, tail, dyn_record, settings,
+                      timing, elapsed_before + time.perf_counter() - t0)
+            pop.reset()
+            if ckpt_paths and not final and step % ckpt_every == 0:
+                u_max = strategy.u_max if strategy is not None else None
+                elapsed = elapsed_before + time.perf_counter() - t0
+                for p, path in enumerate(ckpt_paths):
+                    _save_checkpoint(path, p, P, step, pop.rows[p], elapsed, agent, model, fake, data_rng, timing,
+                                     u_max, pop.failed[p])
         report("train", step, spec.total_steps)
     envs.close()
     timing.update(setup_s=t_setup, total_s=elapsed_before + time.perf_counter() - t0)
-    samples = state_samples(real, fake, gen, spec)
-    extra = {"samples": samples, "data": {"source": ds.source, "fingerprint": ds.fingerprint, "transitions": len(ds)},
-             "eval_env": {"id": eval_env.env_id, "model_file": eval_env.model_file, "kwargs": eval_env.kwargs},
-             "dynamics": dyn_record, "settings": settings, "timing": timing, "resumed_from_step": resumed_from}
-    return pd.DataFrame(rows), extra
+    samples = state_samples(real, fake, data_rng, specs)
+    out = []
+    for p in range(P):
+        if pop.failed[p] is not None:
+            out.append((RunDiverged(pop.failed[p]), None))
+            continue
+        extra = {"samples": samples[p],
+                 "data": {"source": ds.source, "fingerprint": ds.fingerprint, "transitions": len(ds)},
+                 "eval_env": {"id": eval_env.env_id, "model_file": eval_env.model_file, "kwargs": eval_env.kwargs},
+                 "dynamics": dyn_record, "settings": settings, "timing": timing, "resumed_from_step": resumed_from}
+        out.append((pd.DataFrame(pop.rows[p]), extra))
+    return out
+
+
+def _evaluate(specs, pop: _Population, agent, task, ds, eval_env, envs, step: int, final: bool, tail: bool,
+              dyn_record, settings, timing: dict, elapsed: float) -> None:
+    """Evaluate every seed's deterministic policy at once and append each seed's row."""
+    spec = specs[0]
+    te = time.perf_counter()
+    episodes = spec.final_eval_episodes if final else spec.eval_episodes
+    evs = evaluate(lambda o: agent.act(o, deterministic=True), task, episodes,
+                   seeds=[10_000 * (s.seed + 1) + step for s in specs], env=envs, device=spec.device)
+    timing["eval_s"] += time.perf_counter() - te
+    losses, rolls = pop.losses_now(), pop.rollout_now()
+    diag = {k: v.float().expand(len(specs)).cpu().tolist() for k, v in agent.diagnostics().items()}
+    for p, (s, ev) in enumerate(zip(specs, evs)):
+        if pop.failed[p] is not None:
+            continue
+        lp = dict(losses[p])
+        lp.update({k: diag[k][p] if k in diag else math.nan for k in DIAGNOSTIC_KEYS})
+        bad = [k for k in LOSS_KEYS if k in pop.loss_sum and not math.isfinite(lp[k])]
+        if bad or not math.isfinite(ev["return_mean"]):
+            pop.failed[p] = f"run {s.run_id} diverged at step {step}: non-finite {', '.join(bad) or 'return'}"
+            continue
+        row = _row(s, ds, eval_env, step, final, episodes, ev, lp, rolls[p], dyn_record, elapsed, settings)
+        # Tables 3-4's statistic: tail evaluations of eval_episodes each; the final one's first
+        # eval_episodes episodes (episode i is seeded seed + i, so they are a normal evaluation)
+        tail_score = float(np.mean(ev["normalized_episodes"][:spec.eval_episodes]))
+        pop.rows[p].append({**row, "tail": tail, "tail_score": tail_score if tail else math.nan})
 
 
 def in_tail(spec: RunSpec, step: int) -> bool:
@@ -326,24 +470,23 @@ def in_tail(spec: RunSpec, step: int) -> bool:
 SAMPLE_ROWS = 2000
 
 
-def state_samples(real: ReplayBuffer, fake: ReplayBuffer, gen: torch.Generator, spec: RunSpec) -> pd.DataFrame:
-    """SAMPLE_ROWS dataset states and SAMPLE_ROWS states of the final model buffer (the last
+def state_samples(real: ReplayBuffer, fake: ReplayBuffer, rng: SeedGenerators,
+                  specs: list[RunSpec]) -> list[pd.DataFrame]:
+    """Per seed: SAMPLE_ROWS dataset states and SAMPLE_ROWS states of its final model buffer (the last
     ``model_retain_rollouts`` refills): columns run_id, kind ("dataset" | "model"), obs_0 .. obs_{D-1}."""
-    parts = []
-    for kind, buf in (("dataset", real), ("model", fake)):
-        if buf.size == 0:
-            continue
-        obs = buf.sample(SAMPLE_ROWS, gen)["observations"].cpu().numpy()
-        df = pd.DataFrame(obs, columns=[f"obs_{i}" for i in range(obs.shape[1])])
-        df.insert(0, "kind", kind)
-        df.insert(0, "run_id", spec.run_id)
-        parts.append(df)
-    return pd.concat(parts, ignore_index=True)
-
-
-def _mean_finite(values: list[float]) -> float:
-    finite = [v for v in values if math.isfinite(v)]
-    return float(np.mean(finite)) if finite else float("nan")
+    draws = [("dataset", real.sample(SAMPLE_ROWS, rng)["observations"].cpu().numpy())]
+    if fake.capacity > 0 and bool((fake.size > 0).all()):
+        draws.append(("model", fake.sample(SAMPLE_ROWS, rng)["observations"].cpu().numpy()))
+    out = []
+    for p, spec in enumerate(specs):
+        parts = []
+        for kind, obs in draws:
+            df = pd.DataFrame(obs[p], columns=[f"obs_{i}" for i in range(obs.shape[2])])
+            df.insert(0, "kind", kind)
+            df.insert(0, "run_id", spec.run_id)
+            parts.append(df)
+        out.append(pd.concat(parts, ignore_index=True))
+    return out
 
 
 def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, dyn_record, wall, settings) -> dict:

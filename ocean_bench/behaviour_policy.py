@@ -259,7 +259,8 @@ def _train(cfg: BehaviourConfig, folder: Path, progress: ProgressFn) -> dict:
         save_snapshot(snap, folder / "snapshots" / name)
         actor = actor_from_state(snap)  # evaluate exactly the fp16 weights that are kept
         g = torch.Generator().manual_seed(0)  # the mean action ignores it; keeps the global RNG untouched
-        res = evaluate(lambda o: actor(o, g)[2], task, cfg.eval_episodes, seed=10_000_000 + cfg.seed, env=pool)
+        res = evaluate(lambda o: actor(o[0], g)[2].unsqueeze(0), task, cfg.eval_episodes, seeds=[10_000_000 + cfg.seed],
+                       env=pool)[0]
         recent = train_returns[-10:]
         ev = {"step": step, "snapshot": name, **res,
               "train_return_recent": float(np.mean(recent)) if recent else float("nan"),
@@ -374,7 +375,8 @@ def stochastic_score(env: str, snapshot: str, episodes: int = 10, seed: int = 20
     task = get_task(f"{env}-medium-v2")
     actor = actor_from_state(load_snapshot(run_dir(env) / "snapshots" / snapshot))
     g = torch.Generator().manual_seed(seed)
-    return evaluate(lambda o: actor(o, g)[0], task, episodes, seed=seed, env=eval_env_spec(task.name, "builtin"))
+    return evaluate(lambda o: actor(o[0], g)[0].unsqueeze(0), task, episodes, seeds=[seed],
+                    env=eval_env_spec(task.name, "builtin"))[0]
 
 
 def choose_expert(env: str, history: list[dict], within: float = EXPERT_CANDIDATES_WITHIN,

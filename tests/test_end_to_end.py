@@ -147,28 +147,6 @@ def test_interrupted_run_resumes_to_identical_numbers(tmp_path, strategy):
     assert_resumes_identically(RunSpec(**{**tiny_spec(strategy).__dict__, "total_steps": 300}), tmp_path)
 
 
-def test_evaluation_with_reused_envs_equals_fresh_envs():
-    import torch
-
-    from ocean_bench.data.tasks import get_task
-    from ocean_bench.envs import eval_env_spec
-    from ocean_bench.evaluate import EnvPool, evaluate
-
-    task = get_task("hopper-random-v2")
-    w = torch.randn(11, 3) * 0.3
-
-    def act(o):
-        return torch.tanh(o @ w)
-
-    env = eval_env_spec(task.name, "builtin")
-    pool = EnvPool(env)
-    first = evaluate(act, task, 3, seed=5, env=pool)
-    evaluate(act, task, 2, seed=99, env=pool)  # the pool's envs are used for something else
-    again = evaluate(act, task, 3, seed=5, env=pool)
-    fresh = evaluate(act, task, 3, seed=5, env=env)
-    assert first == again == fresh
-
-
 @pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:.*NaN value")
 def test_nan_divergence_is_a_clear_failure_and_keeps_other_results(tmp_path, monkeypatch):

@@ -1,4 +1,4 @@
-"""Policy evaluation: deterministic actions, seeded episodes, batched policy inference."""
+"""Policy evaluation of P policies at once: deterministic actions, seeded episodes, one batched policy call per step."""
 
 from __future__ import annotations
 

@@ -87,3 +87,20 @@ def test_actions_without_the_population_axis_are_refused():
     w = linear_policies(1)[0]
     with pytest.raises(ValueError, match=r"act_fn returned actions of shape \(2, 3\), not \(1, 2, act_dim\)"):
         evaluate(lambda o: torch.tanh(o[0] @ w), TASK, 2, [0], ENV)
+
+
+def test_one_policy_reproduces_the_shipped_behaviour_record():
+    """P = 1 is the single-policy evaluation the built-in behaviour record was made with: the
+    medium snapshot's deterministic score (10 episodes, seeds 10_000_000 + i) is the recorded one."""
+    import json
+
+    from ocean_bench.data.snapshots import actor_from_state, behaviour_dir, load_snapshot
+
+    rec = json.loads((behaviour_dir() / "hopper" / "behaviour.json").read_text())
+    actor = actor_from_state(load_snapshot(behaviour_dir() / "hopper" / rec["medium"]["file"]))
+    g = torch.Generator().manual_seed(0)
+    task = get_task("hopper-medium-v2")
+    res = evaluate(lambda o: actor(o[0], g)[2].unsqueeze(0), task, rec["config"]["eval_episodes"],
+                   [10_000_000 + rec["seed"]], eval_env_spec(task.name, "builtin"))[0]
+    assert res["normalized_mean"] == rec["medium"]["normalized"]
+    assert res["return_mean"] == rec["medium"]["return_mean"]

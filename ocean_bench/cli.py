@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -389,12 +390,13 @@ def regress(
         except OceanBenchError as exc:
             _fail(exc)
     table = Table(title=escape(f"regress {s.name} vs {baseline} (tolerance: max({abs_floor}, Welch {1 - alpha:.0%}))"))
-    for col in ("cell", "seeds", "baseline", "current", "delta", "tolerance", "verdict"):
+    for col in ("cell", "seeds", "baseline", "current", "delta", "tolerance", "explored", "verdict"):
         table.add_column(col)
     colour = {"ok": "green", "improved": "yellow", "config changed": "yellow"}
     for v in verdicts:
+        explored = "" if math.isnan(v.explored_baseline) else f"{v.explored_baseline:.3f} -> {v.explored_current:.3f}"
         table.add_row(escape(v.label()), f"{v.n_current}/{v.n_baseline}", f"{v.baseline_mean:.2f}",
-                      f"{v.current_mean:.2f}", f"{v.delta:+.2f}", f"{v.tolerance:.2f}",
+                      f"{v.current_mean:.2f}", f"{v.delta:+.2f}", f"{v.tolerance:.2f}", explored,
                       f"[{colour.get(v.verdict, 'red')}]{v.verdict}[/]")
     console.print(table)
     bad = [v for v in verdicts if not v.ok]

@@ -11,6 +11,13 @@ one seed on a side, or zero spread, only the floor applies). |d| <= tol: ok; d <
 d > tol: improved (the baseline needs an update). A seed whose config hash differs from the
 baseline's makes the cell "config changed" (not a score verdict); a cell with no current final
 score is "missing". Everything but ok fails the check.
+
+Scores at CI scale are noisy (a few seeds of a short run), so a break in OCEAN's mechanism can hide
+inside a score tolerance. The check therefore also compares each cell's fraction of stored model
+transitions that are exploration transitions (``rollout_frac_explored`` of the final row), a
+near-deterministic statistic of the rollouts: when the means differ by more than
+max(``EXPLORED_FLOOR``, the same Welch half-width), the cell is "rollouts changed" (unless its score
+already regressed), which fails the check too.
 """
 
 from __future__ import annotations
@@ -27,8 +34,10 @@ from scipy import stats
 from ocean_bench import OceanBenchError
 
 CELL = ["task", "algo", "rollout", "n", "delta", "u_T", "selection", "estimator", "lam", "profile"]
-BASELINE_COLUMNS = [*CELL, "seed", "config_hash", "run_id", "score"]
+BASELINE_COLUMNS = [*CELL, "seed", "config_hash", "run_id", "score", "frac_explored"]
 DEFAULT_FLOOR = 2.0
+#: smallest tolerance on the mean fraction of explored transitions of a cell
+EXPLORED_FLOOR = 0.05
 DEFAULT_ALPHA = 0.05
 
 
@@ -39,6 +48,8 @@ def final_scores(results: pd.DataFrame) -> pd.DataFrame:
     final = results[results["final"]]
     out = final[[*CELL, "seed", "config_hash", "run_id"]].copy()
     out["score"] = final["normalized_score_mean"].astype(float)
+    out["frac_explored"] = (final["rollout_frac_explored"].astype(float) if "rollout_frac_explored" in final
+                            else float("nan"))
     return out.sort_values([*CELL, "seed"]).reset_index(drop=True)
 
 
@@ -71,7 +82,9 @@ class CellVerdict:
     tolerance: float
     n_baseline: int
     n_current: int
-    verdict: str  # ok | regressed | improved | config changed | missing
+    verdict: str  # ok | regressed | improved | rollouts changed | config changed | missing
+    explored_baseline: float = math.nan
+    explored_current: float = math.nan
 
     @property
     def ok(self) -> bool:
@@ -121,7 +134,13 @@ def compare(baseline: pd.DataFrame, current: pd.DataFrame, abs_floor: float = DE
             verdict = "ok"
         else:
             verdict = "regressed" if d < 0 else "improved"
-        out.append(CellVerdict(key, float(b_scores.mean()), float(c_scores.mean()), d, tol, len(b), len(c), verdict))
+        eb, ec = b["frac_explored"].to_numpy(float), c["frac_explored"].to_numpy(float)
+        checked = np.isfinite(eb).all() and np.isfinite(ec).all()
+        if checked and verdict in ("ok", "improved") and \
+                abs(ec.mean() - eb.mean()) > tolerance(eb, ec, EXPLORED_FLOOR, alpha):
+            verdict = "rollouts changed"
+        out.append(CellVerdict(key, float(b_scores.mean()), float(c_scores.mean()), d, tol, len(b), len(c), verdict,
+                               float(eb.mean()) if checked else math.nan, float(ec.mean()) if checked else math.nan))
     return out
 
 
@@ -136,7 +155,8 @@ def junit_xml(verdicts: list[CellVerdict], suite: str) -> str:
         lines.append(f"  <testcase classname={quoteattr(suite)} name={quoteattr(v.label())}>")
         if not v.ok:
             msg = (f"{v.verdict}: baseline {v.baseline_mean:.2f}, current {v.current_mean:.2f}, "
-                   f"delta {v.delta:+.2f}, tolerance {v.tolerance:.2f}")
+                   f"delta {v.delta:+.2f}, tolerance {v.tolerance:.2f}, explored fraction "
+                   f"{v.explored_baseline:.3f} -> {v.explored_current:.3f}")
             lines.append(f"    <failure message={quoteattr(msg)}/>")
         lines.append("  </testcase>")
     lines.append("</testsuite>")

@@ -18,12 +18,13 @@ from ocean_bench.suites import load_suite
 runner = CliRunner()
 
 
-def _cell_rows(scores, rollout="mbpo", hashes=None, task="hopper-random-v2"):
+def _cell_rows(scores, rollout="mbpo", hashes=None, task="hopper-random-v2", explored=None):
     return pd.DataFrame({
         "task": task, "algo": "mopo", "rollout": rollout, "n": 10, "delta": "0.5", "u_T": "mean",
         "selection": "min", "estimator": "max_aleatoric", "lam": 1.0, "profile": "test",
         "seed": range(len(scores)), "config_hash": hashes or [f"h{i}" for i in range(len(scores))],
-        "run_id": [f"r{rollout}{i}" for i in range(len(scores))], "score": scores})
+        "run_id": [f"r{rollout}{i}" for i in range(len(scores))], "score": scores,
+        "frac_explored": explored if explored is not None else [0.0] * len(scores)})
 
 
 def test_tolerance_is_the_welch_interval_with_a_floor():
@@ -46,6 +47,22 @@ def test_score_verdicts(current, verdict):
     (v,) = rg.compare(base, _cell_rows(current))
     assert v.verdict == verdict and v.ok == (verdict == "ok")
     assert v.delta == pytest.approx(np.mean(current) - 11.125)
+
+
+def test_a_change_in_exploration_fails_even_when_the_scores_hide_it():
+    """OCEAN storing no exploration transitions any more (the planted no-exploration break) moves the
+    score by less than its tolerance at CI scale but its explored fraction from ~0.4 to 0."""
+    base = _cell_rows([10.0, 11.0, 12.0, 11.5], rollout="ocean", explored=[0.41, 0.43, 0.40, 0.42])
+    same = _cell_rows([11.0, 10.0, 12.5, 11.0], rollout="ocean", explored=[0.42, 0.40, 0.43, 0.41])
+    dead = _cell_rows([11.0, 10.0, 12.5, 11.0], rollout="ocean", explored=[0.0, 0.0, 0.0, 0.0])
+    assert rg.compare(base, same)[0].verdict == "ok"
+    (v,) = rg.compare(base, dead)
+    assert v.verdict == "rollouts changed" and not v.ok
+    assert (v.explored_baseline, v.explored_current) == (pytest.approx(0.415), 0.0)
+    # a tiny drift within the floor is fine; NaN (a model-free run has no rollouts) is not judged
+    assert rg.compare(base, _cell_rows([11.0] * 4, rollout="ocean", explored=[0.44] * 4))[0].verdict == "ok"
+    nan = _cell_rows([11.0] * 4, rollout="ocean", explored=[float("nan")] * 4)
+    assert rg.compare(nan, nan)[0].verdict == "ok"
 
 
 def test_config_change_and_missing_are_their_own_verdicts():

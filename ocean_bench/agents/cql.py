@@ -23,13 +23,14 @@ from ocean_bench.config import AgentConfig
 
 
 class CQL(COMBO):
-    """CQL on all-real batches of dicts (observations, actions, rewards, next_observations, terminals),
-    (B, ...) each. ``cql_weight``: beta."""
+    """CQL for a population of P seeds (``seeds``; P = 1: one run) on all-real batches of dicts
+    (observations, actions, rewards, next_observations, terminals), (P, B, ...) each. ``cql_weight``: beta."""
 
-    def __init__(self, cfg: AgentConfig, obs_dim: int, act_dim: int, cql_weight: float, device: str = "cpu") -> None:
+    def __init__(self, cfg: AgentConfig, obs_dim: int, act_dim: int, cql_weight: float, device: str = "cpu",
+                 seeds: list[int] | tuple[int, ...] = (0,)) -> None:
         super().__init__(cfg, obs_dim, act_dim, cql_weight, real_ratio=1.0, device=device,
-                         critic_hidden=cfg.cql_hidden, actor_hidden=cfg.cql_hidden)
+                         critic_hidden=cfg.cql_hidden, actor_hidden=cfg.cql_hidden, seeds=seeds)
 
     def fit_dataset(self, ds) -> dict:
-        """CQL uses the dataset as it is: nothing to fit (see :meth:`TD3BC.fit_dataset`)."""
+        """CQL uses the dataset as it is: nothing to fit, for any seed (see :meth:`TD3BC.fit_dataset`)."""
         return {}

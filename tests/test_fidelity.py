@@ -74,10 +74,11 @@ def test_alpha_is_clamped_to_one_for_mopo_and_rambo_only(algo, clamped):
 
 
 def _batch(n=32, seed=0):
+    """A population-1 batch: (1, n, ...) tensors."""
     g = torch.Generator().manual_seed(seed)
-    return {"observations": torch.randn(n, OBS, generator=g), "actions": torch.rand(n, ACT, generator=g) * 2 - 1,
-            "rewards": torch.randn(n, generator=g), "next_observations": torch.randn(n, OBS, generator=g),
-            "terminals": torch.zeros(n)}
+    return {"observations": torch.randn(1, n, OBS, generator=g),
+            "actions": torch.rand(1, n, ACT, generator=g) * 2 - 1, "rewards": torch.randn(1, n, generator=g),
+            "next_observations": torch.randn(1, n, OBS, generator=g), "terminals": torch.zeros(1, n)}
 
 
 @pytest.mark.parametrize("algo, order", [("mopo", "critic_first"), ("rambo", "critic_first"),
@@ -85,15 +86,12 @@ def _batch(n=32, seed=0):
 def test_update_order_is_offlinerl_kits(algo, order):
     """critic_first: the actor's loss is taken with the critics of after this step's critic update;
     actor_first: with the critics of before it."""
-    torch.manual_seed(0)
     agent = SAC(AgentConfig(algo=algo, hidden=(16,)), OBS, ACT)
     assert agent.cfg.update_order == order
     batch = _batch()
     before = SAC(AgentConfig(algo=algo, hidden=(16,)), OBS, ACT)
-    before.load_state_dict(agent.state_dict())
-    torch.manual_seed(1)
+    before.load_state_dict(agent.state_dict())  # the same weights and the same agent stream
     info = agent.update(batch)
-    torch.manual_seed(1)
     if order == "critic_first":
         before._critic_step(batch)
     expected, _ = before.actor_loss(batch["observations"])
@@ -358,10 +356,9 @@ def test_rambo_model_learns_in_units_of_the_observations_std():
 
 def test_combo_actor_has_offlinerl_kits_three_layers():
     combo = COMBO(AgentConfig(algo="combo", combo_critic_hidden=(8,)), OBS, ACT, 1.0, 0.5)
-    widths = [m.out_features for m in combo.actor.trunk if isinstance(m, torch.nn.Linear)]
-    assert widths == [256, 256, 256]
+    assert [m.weight.shape[-1] for m in combo.actor.net.hidden] == [256, 256, 256]
     mopo = MOPO(AgentConfig(), OBS, ACT, penalty_coef=1.0)
-    assert [m.out_features for m in mopo.actor.trunk if isinstance(m, torch.nn.Linear)] == [256, 256]
+    assert [m.weight.shape[-1] for m in mopo.actor.net.hidden] == [256, 256]
 
 
 def test_model_termination_is_offlinerl_kits_by_default():

@@ -148,35 +148,43 @@ def test_iql_scales_rewards_by_1000_over_the_return_range():
 
 
 # -- CQL --------------------------------------------------------------------------------------------
+def population_batch(seeds=(0, 1)) -> dict[str, torch.Tensor]:
+    """(P, B, ...): :func:`batch` of each seed stacked on the population axis."""
+    parts = [batch(s) for s in seeds]
+    return {k: torch.stack([b[k] for b in parts]) for k in parts[0]}
+
+
 def test_cql_conservative_term_is_the_logsumexp_over_proposals_minus_the_data_q():
     """beta * (E_s[T logsumexp_a Q(s, a) / T] - E_D[Q(s, a)]) with the importance-sampled soft max:
     per (state, repeat), over pi(.|s), pi(.|s') (valued at s) and U[-1, 1], each corrected by its
-    log-density; mean over repeats; every row of the batch (all real) is a state of rho."""
-    torch.manual_seed(0)
+    log-density; mean over repeats; every row of the batch (all real) is a state of rho. Two seeds,
+    each its own networks, batch and draws: (P,) losses."""
     R, T, beta = 2, 1.0, 5.0
-    agent = CQL(AgentConfig(algo="cql", num_repeat_actions=R, cql_temperature=T), OBS, ACT, cql_weight=beta)
-    b = batch()
+    agent = CQL(AgentConfig(algo="cql", num_repeat_actions=R, cql_temperature=T), OBS, ACT, cql_weight=beta,
+                seeds=(0, 1))
+    b = population_batch()
     obs, nxt = b["observations"], b["next_observations"]
-    torch.manual_seed(1)
+    state = agent.rng.get_state()
     loss, info = agent.critic_loss(b)
-    torch.manual_seed(1)  # the same draws, in the loss's order: the backup's action, then the proposals
+    agent.rng.set_state(state)  # the same draws, in the loss's order: the backup's action, then the proposals
     with torch.no_grad():
-        next_a, _, _ = agent.actor(nxt)
-        y = b["rewards"] + 0.99 * (1 - b["terminals"]) * agent.critic_target(nxt, next_a).amin(0)
-        s = obs.repeat_interleave(R, 0)
-        a_pi, lp_pi, _ = agent.actor(s)
-        a_nx, lp_nx, _ = agent.actor(nxt.repeat_interleave(R, 0))
-        a_u = torch.rand(a_pi.shape) * 2 - 1
-        q = agent.critic(b["observations"], b["actions"])
+        next_a, _, _ = agent.actor(nxt, agent.rng)
+        y = b["rewards"] + 0.99 * (1 - b["terminals"]) * agent.critic_target(nxt, next_a).amin(1)
+        s = obs.repeat_interleave(R, 1)
+        a_pi, lp_pi, _ = agent.actor(s, agent.rng)
+        a_nx, lp_nx, _ = agent.actor(nxt.repeat_interleave(R, 1), agent.rng)
+        a_u = agent.rng.rand(B * R, ACT) * 2 - 1
+        q = agent.critic(b["observations"], b["actions"])                     # (P, 2, B)
         lse = []
         for j in range(2):
-            vals = torch.stack([agent.critic(s, a_pi)[j] - lp_pi, agent.critic(s, a_nx)[j] - lp_nx,
-                                agent.critic(s, a_u)[j] - ACT * math.log(0.5)], dim=1)  # (B * R, 3)
-            lse.append((T * torch.logsumexp(vals / T, dim=1)).view(B, R).mean(1).mean())
-        gap = torch.stack(lse) - q.mean(1)
-        expected = ((q - y) ** 2).mean(1).sum() + beta * gap.sum()
-    assert info["cql_gap"].item() == pytest.approx(gap.mean().item(), rel=1e-5)
-    assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
+            vals = torch.stack([agent.critic(s, a_pi)[:, j] - lp_pi, agent.critic(s, a_nx)[:, j] - lp_nx,
+                                agent.critic(s, a_u)[:, j] - ACT * math.log(0.5)], dim=2)  # (P, B * R, 3)
+            lse.append((T * torch.logsumexp(vals / T, dim=2)).view(2, B, R).mean(2).mean(1))
+        gap = torch.stack(lse, dim=1) - q.mean(2)                              # (P, 2)
+        expected = ((q - y.unsqueeze(1)) ** 2).mean(2).sum(1) + beta * gap.sum(1)
+    assert loss.shape == info["cql_gap"].shape == (2,)
+    torch.testing.assert_close(info["cql_gap"], gap.mean(1), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(loss, expected, rtol=1e-5, atol=1e-6)
 
 
 def test_cql_defaults_are_offlinerl_kits_run_cql():
@@ -187,8 +195,19 @@ def test_cql_defaults_are_offlinerl_kits_run_cql():
     assert s["cql_weight"] == 5.0 and s["real_ratio"] == 1.0 and s["actor_lr_schedule"] == "constant"
     agent = CQL(spec.agent, OBS, ACT, cql_weight=5.0)
     assert [m.weight.shape[-1] for m in agent.critic.net.hidden] == [256, 256, 256]
-    assert [m.out_features for m in agent.actor.trunk if isinstance(m, torch.nn.Linear)] == [256, 256, 256]
+    assert [m.weight.shape[-1] for m in agent.actor.net.hidden] == [256, 256, 256]
+    assert agent.fit_dataset(dataset(np.zeros(4), np.zeros(4))) == {}
     assert apply_profile(spec, "paper").total_steps == 1_000_000
+
+
+@pytest.mark.parametrize("lagrange", [False, True])
+def test_cql_seed_trains_the_same_alone_and_among_companions(lagrange):
+    """Seed 2 of the population [0, 1, 2, 3] equals seed 2 alone bit for bit (losses, state)."""
+    from test_combo import companion_independence
+
+    cfg = AgentConfig(algo="cql", cql_hidden=(16, 16), num_repeat_actions=3, cql_lagrange=lagrange,
+                      cql_target_gap=1.0)
+    companion_independence(lambda seeds: CQL(cfg, OBS, ACT, cql_weight=5.0, seeds=seeds))  # test_combo's OBS, ACT
 
 
 # -- the loop, configs ------------------------------------------------------------------------------

@@ -1,5 +1,7 @@
+import copy
 import math
 
+import pytest
 import torch
 
 from ocean_bench.agents.mopo import MOPO
@@ -24,9 +26,10 @@ def test_tanh_gaussian_log_prob_matches_change_of_variables():
     torch.testing.assert_close(det, torch.tanh(mu))
 
 
-def _batch(n=256, obs_dim=4, act_dim=2):
-    return {"observations": torch.randn(n, obs_dim), "actions": torch.rand(n, act_dim) * 2 - 1,
-            "rewards": torch.randn(n), "next_observations": torch.randn(n, obs_dim), "terminals": torch.zeros(n)}
+def _batch(n=256, obs_dim=4, act_dim=2, P=1):
+    return {"observations": torch.randn(P, n, obs_dim), "actions": torch.rand(P, n, act_dim) * 2 - 1,
+            "rewards": torch.randn(P, n), "next_observations": torch.randn(P, n, obs_dim),
+            "terminals": torch.zeros(P, n)}
 
 
 def test_sac_update_learns_a_constant_reward():
@@ -36,7 +39,7 @@ def test_sac_update_learns_a_constant_reward():
     cfg = AgentConfig(hidden=(32, 32), critic_lr=1e-3, gamma=0.9)
     sac = SAC(cfg, 4, 2)
     batch = _batch()
-    batch["rewards"] = torch.ones(256)
+    batch["rewards"] = torch.ones(1, 256)
     q0 = sac.critic(batch["observations"], batch["actions"]).mean().item()
     for _ in range(300):
         info = sac.update(batch)
@@ -60,23 +63,27 @@ def test_alpha_tracks_target_entropy():
 
 def test_twin_critic_members_are_independent():
     sac = SAC(AgentConfig(hidden=(16,)), 4, 2)
-    q = sac.critic(torch.randn(8, 4), torch.randn(8, 2))
-    assert q.shape == (2, 8) and not torch.allclose(q[0], q[1])
+    q = sac.critic(torch.randn(1, 8, 4), torch.randn(1, 8, 2))
+    assert q.shape == (1, 2, 8) and not torch.allclose(q[0, 0], q[0, 1])
 
 
 def test_mopo_penalises_reward():
     agent = MOPO(AgentConfig(hidden=(8,)), 4, 2, penalty_coef=2.5)
-    r = agent.model_reward(torch.tensor([1.0, 0.0]), torch.tensor([0.2, 1.0]))
-    torch.testing.assert_close(r, torch.tensor([0.5, -2.5]))
+    r = agent.model_reward(torch.tensor([[1.0, 0.0]]), torch.tensor([[0.2, 1.0]]))
+    torch.testing.assert_close(r, torch.tensor([[0.5, -2.5]]))
 
 
 def test_state_dict_roundtrip():
     torch.manual_seed(0)
     a, b = SAC(AgentConfig(hidden=(8,)), 4, 2), SAC(AgentConfig(hidden=(8,)), 4, 2)
     a.update(_batch())
-    b.load_state_dict(a.state_dict())
-    obs = torch.randn(3, 4)
+    b.load_state_dict(copy.deepcopy(a.state_dict()))  # as from a file: an optimizer aliases a live state's tensors
+    obs = torch.randn(1, 3, 4)
     torch.testing.assert_close(a.act(obs), b.act(obs))
+    # the update's random stream is part of the state: both continue identically
+    batch = _batch()
+    la, lb = a.update(batch), b.update(batch)
+    assert all(torch.equal(la[k], lb[k]) for k in la)
 
 
 def _twin_agents(**cfg):
@@ -92,7 +99,7 @@ def test_bf16_agent_rounds_only_the_hidden_matmuls():
     """agent.precision = bf16: outputs stay fp32 and within bf16 rounding of the fp32 networks',
     but differ from them (the hidden layers really run in bf16); the output layers run in fp32."""
     fp32, bf16 = _twin_agents()
-    obs, act = torch.randn(128, 4), torch.rand(128, 2) * 2 - 1
+    obs, act = torch.randn(1, 128, 4), torch.rand(1, 128, 2) * 2 - 1
     q32, q16 = fp32.critic(obs, act), bf16.critic(obs, act)
     assert q16.dtype == torch.float32 and not torch.equal(q16, q32)
     torch.testing.assert_close(q16, q32, atol=0.02, rtol=0.02)
@@ -104,13 +111,14 @@ def test_bf16_agent_rounds_only_the_hidden_matmuls():
     # the output layer alone, fed the same fp32 features, is exactly the fp32 layer
     feats = torch.relu(torch.randn(2, 128, 64))
     torch.testing.assert_close(bf16.critic.net.out(feats), fp32.critic.net.out(feats), atol=0, rtol=0)
+    torch.testing.assert_close(bf16.actor.net.out(feats[:1]), fp32.actor.net.out(feats[:1]), atol=0, rtol=0)
 
 
 def test_bf16_agent_learns_like_fp32_with_fp32_state_and_is_deterministic():
     """The constant-reward problem above: bf16 reaches the fp32 agent's Q within a few percent;
     parameters, gradients and Adam's state stay fp32; the same seed gives the same numbers."""
     batch = _batch()
-    batch["rewards"] = torch.ones(256)
+    batch["rewards"] = torch.ones(1, 256)
     qs = []
     for precision in ("fp32", "bf16", "bf16"):
         torch.manual_seed(0)
@@ -127,8 +135,6 @@ def test_bf16_agent_learns_like_fp32_with_fp32_state_and_is_deterministic():
 def test_agent_precision_is_validated_and_fp32_stays_out_of_the_hash():
     import dataclasses
 
-    import pytest
-
     from ocean_bench import OceanBenchError
     from ocean_bench.config import RunSpec
 
@@ -143,3 +149,55 @@ def test_agent_precision_is_validated_and_fp32_stays_out_of_the_hash():
     assert d["agent"]["precision"] == "fp32"
     bf16 = dataclasses.replace(spec, agent=AgentConfig(precision="bf16"))
     assert bf16.config_hash != spec.config_hash
+
+
+def _equal(a, b) -> bool:
+    if isinstance(a, torch.Tensor):
+        return torch.equal(a, b)
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("algo", ["mopo", "sac"])
+def test_a_seed_in_a_population_equals_the_seed_alone(algo, precision):
+    """Seed 3 trained in a population of seeds 0..7 (one batched agent) gives bit for bit the losses
+    and the state (its slice: networks, Adam moments, temperature, random stream) of seed 3 trained
+    alone, update after update: batched matmuls compute each member's slice as the single one does,
+    the summed loss gives each member its own gradient, and every draw is from the seed's generator."""
+    from ocean_bench.population import member_state
+
+    cfg = AgentConfig(algo=algo, hidden=(32, 32), precision=precision)
+    make = (lambda seeds: MOPO(cfg, 4, 2, 1.0, seeds=seeds)) if algo == "mopo" else \
+        (lambda seeds: SAC(cfg, 4, 2, seeds=seeds))
+    pop, alone = make(list(range(8))), make([3])
+    assert _equal(member_state(pop.state_dict(), 3, 8), alone.state_dict())  # initialised as alone
+    for step in range(1, 21):
+        batch = _batch(64, P=8)
+        pop.set_step(step, 20)
+        alone.set_step(step, 20)
+        lp, la = pop.update(batch), alone.update({k: v[3:4] for k, v in batch.items()})
+        assert all(torch.equal(lp[k][3:4], la[k]) for k in la), step
+    assert _equal(member_state(pop.state_dict(), 3, 8), alone.state_dict())
+    obs = torch.randn(8, 5, 4)
+    assert torch.equal(pop.act(obs)[3:4], alone.act(obs[3:4]))
+
+
+def test_population_members_are_different_seeds_with_their_own_losses():
+    """Members start from their own seeds' weights, and a batch that only changes seed 1's rows
+    changes only seed 1's losses and parameters."""
+    pop = SAC(AgentConfig(hidden=(16,)), 4, 2, seeds=[0, 1])
+    w = pop.actor.net.hidden[0].weight
+    assert not torch.equal(w[0], w[1])
+    twin = SAC(AgentConfig(hidden=(16,)), 4, 2, seeds=[0, 1])
+    batch = _batch(32, P=2)
+    other = {k: v.clone() for k, v in batch.items()}
+    other["rewards"][1] += 5.0
+    la, lb = pop.update(batch), twin.update(other)
+    assert torch.equal(la["critic_loss"][0], lb["critic_loss"][0])
+    assert not torch.equal(la["critic_loss"][1], lb["critic_loss"][1])
+    wa, wb = pop.critic.net.hidden[0].weight, twin.critic.net.hidden[0].weight
+    assert torch.equal(wa[:2], wb[:2]) and not torch.equal(wa[2:], wb[2:])  # seed-major: seed 1 owns 2, 3

@@ -55,5 +55,7 @@ class SeedGenerators:
         return [g.get_state() for g in self.gens]
 
     def set_state(self, states: list[torch.Tensor]) -> None:
+        """``states``: one per seed (rows of a stacked state are fine: each is copied first, since
+        ``Generator.set_state`` needs a tensor that starts its own storage)."""
         for g, s in zip(self.gens, states):
-            g.set_state(s)
+            g.set_state(s.clone())

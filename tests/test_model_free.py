@@ -2,6 +2,7 @@
 batches, the loop's model-free path (no ensemble, no rollouts, determinism, resume) and the refusal
 of rollout options."""
 
+import copy
 import math
 from dataclasses import replace
 
@@ -16,16 +17,25 @@ from ocean_bench.agents.iql import IQL, expectile_loss
 from ocean_bench.agents.td3bc import TD3BC
 from ocean_bench.config import AgentConfig, DataSpec, RolloutConfig, RunSpec
 from ocean_bench.data.dataset import Dataset
+from ocean_bench.population import member_state
 from ocean_bench.profiles import apply_profile
+from ocean_bench.rng import AGENT_STREAM
 
 OBS, ACT, B = 3, 2, 5
 
 
-def batch(seed: int = 0) -> dict[str, torch.Tensor]:
+def seed_batch(seed: int = 0, n: int = B) -> dict[str, torch.Tensor]:
+    """One seed's batch: (n, ...) tensors."""
     g = torch.Generator().manual_seed(seed)
-    return {"observations": torch.randn(B, OBS, generator=g), "actions": torch.rand(B, ACT, generator=g) * 2 - 1,
-            "rewards": torch.randn(B, generator=g), "next_observations": torch.randn(B, OBS, generator=g),
-            "terminals": torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0])}
+    return {"observations": torch.randn(n, OBS, generator=g), "actions": torch.rand(n, ACT, generator=g) * 2 - 1,
+            "rewards": torch.randn(n, generator=g), "next_observations": torch.randn(n, OBS, generator=g),
+            "terminals": (torch.rand(n, generator=g) < 0.4).float()}
+
+
+def batch(seed: int = 0, population: int = 1, n: int = B) -> dict[str, torch.Tensor]:
+    """A population's batch: (P, n, ...) tensors, seed p's rows those of ``seed_batch(seed + 100 p)``."""
+    parts = [seed_batch(seed + 100 * p, n) for p in range(population)]
+    return {k: torch.stack([part[k] for part in parts]) for k in parts[0]}
 
 
 def dataset(rewards: np.ndarray, timeouts: np.ndarray, obs: np.ndarray | None = None) -> Dataset:
@@ -36,61 +46,175 @@ def dataset(rewards: np.ndarray, timeouts: np.ndarray, obs: np.ndarray | None = 
                    next_observations=obs, terminals=np.zeros(n, np.float32), timeouts=timeouts.astype(np.float32))
 
 
+def spread_dataset(n: int = 50) -> Dataset:
+    """States of very different scales per dimension, episodes of different returns."""
+    rng = np.random.default_rng(0)
+    obs = (rng.normal(size=(n, OBS)) * [1.0, 10.0, 0.1] + [5.0, -3.0, 0.0]).astype(np.float32)
+    return dataset(rng.normal(size=n), (np.arange(n) % 10 == 9).astype(np.float32), obs)
+
+
+def assert_same_state(a, b, path="state"):
+    """Nested states (dicts, lists, tensors, plain values) equal bit for bit."""
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and a.shape == b.shape and torch.equal(a, b), path
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            assert_same_state(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same_state(x, y, f"{path}[{i}]")
+    else:
+        assert a == b, path
+
+
+def make(algo: str, seeds, **cfg):
+    agent_cls = TD3BC if algo == "td3bc" else IQL
+    return agent_cls(AgentConfig(algo=algo, hidden=(32, 32), **cfg), OBS, ACT, seeds=seeds)
+
+
+def train(agent, steps: range, seed_of_batch, n: int = 16) -> list[dict]:
+    """``agent.update`` on steps ``steps`` (1-based); seed s's batch of step t is ``seed_batch(1000 t + s)``
+    (the same whatever population s is in)."""
+    out = []
+    for t in steps:
+        parts = [seed_batch(1000 * t + seed_of_batch(s), n) for s in agent.seeds]
+        agent.set_step(t, steps.stop)
+        torch.rand(3)  # the global RNG moves between steps: the update must not use it
+        out.append(agent.update({k: torch.stack([part[k] for part in parts]) for k in parts[0]}))
+    return out
+
+
+# -- both -------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("algo", ["td3bc", "iql"])
+def test_a_seed_in_a_population_equals_the_seed_alone(algo):
+    """Seed 2 trained among [0, 1, 2, 3] = seed 2 trained alone: the same networks at the start, the same
+    (P,) losses at every step, the same state (its slice of the population's) and actions after 10
+    steps, bit for bit."""
+    ds = spread_dataset()
+    torch.manual_seed(7)
+    pop, alone = make(algo, [0, 1, 2, 3]), make(algo, [2])
+    for agent in (pop, alone):
+        agent.fit_dataset(ds)
+    assert_same_state(member_state(pop.state_dict(), 2, 4), alone.state_dict())
+    assert not torch.equal(member_state(pop.state_dict(), 1, 4)["actor"]["net.out.weight"],
+                           alone.state_dict()["actor"]["net.out.weight"])
+    steps = range(1, 11)
+    for info_pop, info_alone in zip(train(pop, steps, lambda s: s), train(alone, steps, lambda s: s)):
+        assert info_pop.keys() == info_alone.keys()
+        for k, v in info_pop.items():
+            assert v.shape == (4,) and not v.requires_grad, k
+            assert torch.equal(v[2:3], info_alone[k]), k
+    assert_same_state(member_state(pop.state_dict(), 2, 4), alone.state_dict())
+    obs = torch.randn(4, 6, OBS)
+    acts = pop.act(obs)
+    assert acts.shape == (4, 6, ACT)
+    assert torch.equal(acts[2:3], alone.act(obs[2:3]))
+
+
+@pytest.mark.parametrize("algo", ["td3bc", "iql"])
+def test_model_free_agent_is_deterministic_and_resumes_identically(algo):
+    """A population trained 10 steps equals one built afresh (other global RNG state), trained 5 steps,
+    checkpointed (through torch.save), loaded into a third fresh agent (statistics from fit_dataset,
+    as on a resumed run) and trained 5 more: losses and final state bit for bit."""
+    import io
+
+    ds = spread_dataset()
+    torch.manual_seed(1)
+    ref = make(algo, [0, 5])
+    ref.fit_dataset(ds)
+    ref_info = train(ref, range(1, 11), lambda s: s)
+    torch.manual_seed(2)
+    first = make(algo, [0, 5])
+    first.fit_dataset(ds)
+    info = train(first, range(1, 6), lambda s: s)
+    buf = io.BytesIO()
+    torch.save(first.state_dict(), buf)
+    buf.seek(0)
+    torch.manual_seed(3)
+    resumed = make(algo, [0, 5])
+    resumed.fit_dataset(ds)
+    resumed.load_state_dict(torch.load(buf))
+    info += train(resumed, range(6, 11), lambda s: s)
+    for a, b in zip(ref_info, info):
+        for k in a:
+            assert torch.equal(a[k], b[k]), k
+    assert_same_state(ref.state_dict(), resumed.state_dict())
+    obs = torch.randn(2, 4, OBS)
+    assert torch.equal(ref.act(obs), resumed.act(obs))
+
+
 # -- TD3+BC -----------------------------------------------------------------------------------------
 def test_td3bc_actor_loss_is_lambda_q_plus_bc_with_lambda_alpha_over_mean_abs_q():
-    torch.manual_seed(0)
-    agent = TD3BC(AgentConfig(algo="td3bc", td3bc_alpha=2.5), OBS, ACT)
-    b = batch()
+    agent = TD3BC(AgentConfig(algo="td3bc", td3bc_alpha=2.5), OBS, ACT, seeds=[0, 1])
+    b = batch(population=2)
     loss, lam = agent.actor_loss(b["observations"], b["actions"])
+    assert loss.shape == lam.shape == (2,)
     pi = agent.actor(b["observations"])
-    q1 = agent.critic(b["observations"], pi)[0]
-    assert lam.item() == pytest.approx(2.5 / q1.abs().mean().item(), rel=1e-6)
-    expected = -lam * q1.mean() + ((pi - b["actions"]) ** 2).mean()
-    assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
-    loss.backward()  # lambda is a constant of the gradient
+    for p in range(2):  # seed p's own Q_1 and policy
+        q1 = agent.critic(b["observations"], pi)[p, 0]
+        assert lam[p].item() == pytest.approx(2.5 / q1.abs().mean().item(), rel=1e-6)
+        expected = -lam[p] * q1.mean() + ((pi[p] - b["actions"][p]) ** 2).mean()
+        assert loss[p].item() == pytest.approx(expected.item(), rel=1e-6)
+    loss.sum().backward()  # lambda is a constant of the gradient
     assert not lam.requires_grad
 
 
-def test_td3bc_critic_target_smooths_with_clipped_noise():
-    torch.manual_seed(0)
-    b = batch()
+def test_td3bc_critic_target_smooths_with_clipped_noise_from_the_seeds_generators():
+    b = batch(population=2)
     obs, act, rew, nxt, done = (b[k] for k in ("observations", "actions", "rewards", "next_observations",
                                                "terminals"))
-    agent = TD3BC(AgentConfig(algo="td3bc", policy_noise=0.0), OBS, ACT)
-    a_next = agent.actor_target(nxt).clamp(-1, 1)
-    y = rew + 0.99 * (1 - done) * agent.critic_target(nxt, a_next).amin(0)
-    expected = ((agent.critic(obs, act) - y) ** 2).mean(dim=1).sum()
-    assert agent.critic_loss(obs, act, rew, nxt, done)[0].item() == pytest.approx(expected.item(), rel=1e-6)
-    # huge noise clipped at 0: the same target; clipped at 0.5: a different one
+    agent = TD3BC(AgentConfig(algo="td3bc", policy_noise=0.3, noise_clip=0.5), OBS, ACT, seeds=[4, 9])
+    # the noise: N(0, 0.3^2) clipped at 0.5, each seed's from its own agent stream
+    noise = torch.stack([torch.randn(B, ACT, generator=torch.Generator().manual_seed(s + AGENT_STREAM))
+                         for s in (4, 9)])
+    noise = (0.3 * noise).clamp(-0.5, 0.5)
+    assert (noise.abs() == 0.5).any() and (noise.abs() < 0.5).any()
+    a_next = (agent.actor_target(nxt) + noise).clamp(-1, 1)
+    y = rew + 0.99 * (1 - done) * agent.critic_target(nxt, a_next).amin(1)      # (P, B)
+    q = agent.critic(obs, act)
+    expected = torch.stack([((q[p] - y[p]) ** 2).mean(dim=1).sum() for p in range(2)])
+    loss, q_out = agent.critic_loss(obs, act, rew, nxt, done)
+    torch.testing.assert_close(loss, expected, rtol=1e-6, atol=0)
+    torch.testing.assert_close(q_out, q)
+    # huge noise clipped at 0: no smoothing
     agent.cfg = replace(agent.cfg, policy_noise=100.0, noise_clip=0.0)
-    assert agent.critic_loss(obs, act, rew, nxt, done)[0].item() == pytest.approx(expected.item(), rel=1e-6)
-    agent.cfg = replace(agent.cfg, noise_clip=0.5)
-    assert agent.critic_loss(obs, act, rew, nxt, done)[0].item() != pytest.approx(expected.item(), rel=1e-6)
+    y0 = rew + 0.99 * (1 - done) * agent.critic_target(nxt, agent.actor_target(nxt)).amin(1)
+    torch.testing.assert_close(agent.critic_loss(obs, act, rew, nxt, done)[0],
+                               ((q - y0.unsqueeze(1)) ** 2).mean(2).sum(1), rtol=1e-6, atol=0)
 
 
 def test_td3bc_actor_and_targets_move_every_policy_freq_steps():
-    torch.manual_seed(0)
-    agent = TD3BC(AgentConfig(algo="td3bc"), OBS, ACT)
+    agent = TD3BC(AgentConfig(algo="td3bc"), OBS, ACT, seeds=[0, 1])
     snap = lambda m: [p.detach().clone() for p in m.parameters()]  # noqa: E731
     for step, moves in ((1, True), (2, False), (3, True)):
         actor, target = snap(agent.actor), snap(agent.critic_target)
         agent.set_step(step, 10)
-        agent.update(batch(step))
-        assert any(not torch.equal(a, b) for a, b in zip(actor, agent.actor.parameters())) == moves
-        assert any(not torch.equal(a, b) for a, b in zip(target, agent.critic_target.parameters())) == moves
+        info = agent.update(batch(step, population=2))
+        for p in range(2):  # every seed's actor and targets move, on the same steps
+            assert any(not torch.equal(a[p], b[p]) for a, b in zip(actor, agent.actor.parameters())) == moves
+            assert any(not torch.equal(a[2 * p:2 * p + 2], b[2 * p:2 * p + 2])
+                       for a, b in zip(target, agent.critic_target.parameters())) == moves
+        if step == 1:
+            first_actor_loss = info["actor_loss"]
+        if step == 2:  # no actor step: the latest actor step's loss
+            assert torch.equal(info["actor_loss"], first_actor_loss)
 
 
 def test_td3bc_normalises_states_by_the_dataset_mean_and_std():
-    rng = np.random.default_rng(0)
-    obs = (rng.normal(size=(50, OBS)) * [1.0, 10.0, 0.1] + [5.0, -3.0, 0.0]).astype(np.float32)
-    agent = TD3BC(AgentConfig(algo="td3bc"), OBS, ACT)
-    agent.fit_dataset(dataset(np.zeros(50), np.zeros(50), obs))
-    x = torch.as_tensor(obs[:4])
+    ds = spread_dataset()
+    obs = ds.observations
+    agent = TD3BC(AgentConfig(algo="td3bc"), OBS, ACT, seeds=[0, 1])
+    assert agent.fit_dataset(ds) == {}
+    x = torch.as_tensor(obs[:8]).view(2, 4, OBS)
     z = (x - torch.as_tensor(obs.mean(0))) / (torch.as_tensor(obs.std(0)) + 1e-3)
     torch.testing.assert_close(agent.act(x), agent.actor(z), rtol=1e-5, atol=1e-5)
-    off = TD3BC(AgentConfig(algo="td3bc", td3bc_normalize_states=False), OBS, ACT)
-    off.fit_dataset(dataset(np.zeros(50), np.zeros(50), obs))
+    off = TD3BC(AgentConfig(algo="td3bc", td3bc_normalize_states=False), OBS, ACT, seeds=[0, 1])
+    off.fit_dataset(ds)
     torch.testing.assert_close(off.act(x), off.actor(x))
+    # the statistics are the dataset's, not part of a checkpoint (fit_dataset sets them on resume)
+    assert not any("obs_" in k for k in agent.state_dict())
 
 
 # -- IQL --------------------------------------------------------------------------------------------
@@ -100,51 +224,64 @@ def test_expectile_loss_weights_positive_errors_by_tau():
 
 
 def test_iql_value_loss_is_the_expectile_of_target_q_minus_v():
-    torch.manual_seed(0)
-    agent = IQL(AgentConfig(algo="iql", iql_expectile=0.9), OBS, ACT)
-    b = batch()
-    u = agent.critic_target(b["observations"], b["actions"]).amin(0) - agent.v(b["observations"])
-    expected = (torch.where(u > 0, 0.9, 0.1) * u ** 2).mean()
-    assert agent.value_loss(b["observations"], b["actions"]).item() == pytest.approx(expected.item(), rel=1e-6)
+    agent = IQL(AgentConfig(algo="iql", iql_expectile=0.9), OBS, ACT, seeds=[0, 1])
+    b = batch(population=2)
+    loss = agent.value_loss(b["observations"], b["actions"])
+    assert loss.shape == (2,)
+    for p in range(2):
+        u = agent.critic_target(b["observations"], b["actions"])[p].amin(0) - agent.value(b["observations"])[p, :, 0]
+        expected = (torch.where(u > 0, 0.9, 0.1) * u ** 2).mean()
+        assert loss[p].item() == pytest.approx(expected.item(), rel=1e-6)
 
 
 def test_iql_critic_target_is_r_plus_gamma_v_of_next_state():
-    torch.manual_seed(0)
-    agent = IQL(AgentConfig(algo="iql"), OBS, ACT)
-    b = batch()
-    y = b["rewards"] + 0.99 * (1 - b["terminals"]) * agent.v(b["next_observations"])
-    expected = ((agent.critic(b["observations"], b["actions"]) - y) ** 2).mean(dim=1).sum()
+    agent = IQL(AgentConfig(algo="iql"), OBS, ACT, seeds=[0, 1])
+    b = batch(population=2)
     loss, _ = agent.critic_loss(b["observations"], b["actions"], b["rewards"], b["next_observations"],
                                 b["terminals"])
-    assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
+    assert loss.shape == (2,)
+    for p in range(2):
+        y = b["rewards"][p] + 0.99 * (1 - b["terminals"][p]) * agent.value(b["next_observations"])[p, :, 0]
+        expected = ((agent.critic(b["observations"], b["actions"])[p] - y) ** 2).mean(dim=1).sum()
+        assert loss[p].item() == pytest.approx(expected.item(), rel=1e-6)
 
 
 def test_iql_actor_loss_is_advantage_weighted_bc_with_weights_clipped():
-    torch.manual_seed(0)
-    agent = IQL(AgentConfig(algo="iql", iql_beta=3.0, iql_adv_max=100.0), OBS, ACT)
-    b = batch()
+    agent = IQL(AgentConfig(algo="iql", iql_beta=3.0, iql_adv_max=100.0), OBS, ACT, seeds=[0, 1])
+    b = batch(population=2)
     obs, act = b["observations"], b["actions"]
-    with torch.no_grad():  # one state with a huge advantage: its weight is clipped at 100
-        agent.critic_target.net.out.bias[:, 0, 0] += torch.tensor([5.0, 5.0])
-    adv = agent.critic_target(obs, act).amin(0) - agent.v(obs)
+    with torch.no_grad():  # seed 1's target critics see huge advantages: its weights are clipped at 100
+        agent.critic_target.net.out.bias[2:4, 0, 0] += 5.0
+        agent.actor.log_std[1] = torch.tensor([0.3, -0.5])
+    adv = agent.critic_target(obs, act).amin(1) - agent.value(obs)[..., 0]
     w = torch.exp(3.0 * adv).clamp(max=100.0)
-    assert (torch.exp(3.0 * adv) > 100).any() and (w == 100.0).any()
-    dist = torch.distributions.Normal(torch.tanh(agent.actor.net(obs)), agent.actor.log_std.exp())
-    expected = -(w * dist.log_prob(act).sum(-1)).mean()
+    assert (w[1] == 100.0).any() and (w[0] < 100.0).all()
     torch.testing.assert_close(agent.advantage_weights(obs, act), w.detach())
-    assert agent.actor_loss(obs, act).item() == pytest.approx(expected.item(), rel=1e-5)
+    loss = agent.actor_loss(obs, act)
+    assert loss.shape == (2,)
+    for p in range(2):
+        dist = torch.distributions.Normal(torch.tanh(agent.actor.net(obs)[p]), agent.actor.log_std[p].exp())
+        expected = -(w[p] * dist.log_prob(act[p]).sum(-1)).mean()
+        assert loss[p].item() == pytest.approx(expected.item(), rel=1e-5)
 
 
 def test_iql_scales_rewards_by_1000_over_the_return_range():
     # episodes of returns 3, 10 and 1 (the last one unfinished): scale 1000 / 9
     rewards = np.array([1.0, 2.0, 4.0, 6.0, 0.5, 0.5])
     timeouts = np.array([0, 1, 0, 1, 0, 0])
-    agent = IQL(AgentConfig(algo="iql"), OBS, ACT)
+    agent = IQL(AgentConfig(algo="iql"), OBS, ACT, seeds=[0, 1])
     assert agent.fit_dataset(dataset(rewards, timeouts)) == {"reward_scale": pytest.approx(1000 / 9)}
     off = IQL(AgentConfig(algo="iql", iql_reward_scaling=False), OBS, ACT)
     assert off.fit_dataset(dataset(rewards, timeouts)) == {"reward_scale": 1.0}
     with pytest.raises(OceanBenchError, match="different returns"):
         agent.fit_dataset(dataset(np.ones(4), np.array([0, 0, 0, 1])))
+    # the critics' targets use the scaled rewards: their loss equals that of rewards 1000 / 9 as large
+    b = batch(population=2)
+    ref = copy.deepcopy(agent)
+    info = agent.update(b)
+    scaled = dict(b, rewards=b["rewards"] * (1000 / 9))
+    ref.reward_scale = 1.0
+    torch.testing.assert_close(info["critic_loss"], ref.update(scaled)["critic_loss"])
 
 
 # -- CQL --------------------------------------------------------------------------------------------
@@ -155,7 +292,7 @@ def test_cql_conservative_term_is_the_logsumexp_over_proposals_minus_the_data_q(
     torch.manual_seed(0)
     R, T, beta = 2, 1.0, 5.0
     agent = CQL(AgentConfig(algo="cql", num_repeat_actions=R, cql_temperature=T), OBS, ACT, cql_weight=beta)
-    b = batch()
+    b = seed_batch()
     obs, nxt = b["observations"], b["next_observations"]
     torch.manual_seed(1)
     loss, info = agent.critic_loss(b)

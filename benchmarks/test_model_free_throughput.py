@@ -1,6 +1,6 @@
 """Throughput of the model-free baselines' gradient steps (walker2d sizes: obs 17, act 6; batch 256;
-OfflineRL-Kit's default networks). Run: ``pytest benchmarks --benchmark-only``. Rates go to
-``extra_info``; no assertions on speed."""
+OfflineRL-Kit's default networks; one seed, P = 1). Run: ``pytest benchmarks --benchmark-only``. Rates
+go to ``extra_info``; no assertions on speed."""
 
 import pytest
 import torch
@@ -14,8 +14,9 @@ OBS, ACT, B = 17, 6, 256
 
 
 def _batch(n=B):
-    return {"observations": torch.randn(n, OBS), "actions": torch.rand(n, ACT) * 2 - 1, "rewards": torch.randn(n),
-            "next_observations": torch.randn(n, OBS), "terminals": torch.zeros(n)}
+    """One seed's batch (a population of one): (1, n, ...) tensors."""
+    return {"observations": torch.randn(1, n, OBS), "actions": torch.rand(1, n, ACT) * 2 - 1,
+            "rewards": torch.randn(1, n), "next_observations": torch.randn(1, n, OBS), "terminals": torch.zeros(1, n)}
 
 
 def _steps(agent, steps: int) -> None:

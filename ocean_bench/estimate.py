@@ -48,8 +48,9 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
 
     torch.manual_seed(0)
     b = 256
-    batch = {"observations": torch.randn(b, obs_dim), "actions": torch.rand(b, act_dim) * 2 - 1,
-             "rewards": torch.randn(b), "next_observations": torch.randn(b, obs_dim), "terminals": torch.zeros(b)}
+    batch = {"observations": torch.randn(1, b, obs_dim), "actions": torch.rand(1, b, act_dim) * 2 - 1,
+             "rewards": torch.randn(1, b), "next_observations": torch.randn(1, b, obs_dim),
+             "terminals": torch.zeros(1, b)}  # a population of one seed: (P, B, ...)
     batch = {k: v.to(device) for k, v in batch.items()}
     sac = SAC(AgentConfig(), obs_dim, act_dim, device)
     sac_bf16 = SAC(AgentConfig(precision="bf16"), obs_dim, act_dim, device)

@@ -164,6 +164,4 @@ class TD3BC:
         for name in ("actor", "actor_target", "critic", "critic_target", "actor_opt", "critic_opt"):
             getattr(self, name).load_state_dict(state[name])
         self.last_actor_loss = state["last_actor_loss"].to(self.device)
-        # rows cloned: torch.Generator.set_state crashes on a view that does not start its storage
-        # (row p > 0 of the stacked states); the fix belongs in SeedGenerators.set_state
-        self.rng.set_state([row.clone() for row in state["rng"]])
+        self.rng.set_state(list(state["rng"]))

@@ -10,6 +10,7 @@ from ocean_bench.buffer import ReplayBuffer
 from ocean_bench.config import AgentConfig, DynamicsConfig
 from ocean_bench.dynamics.ensemble import EnsembleDynamics
 from ocean_bench.envs import termination_fn
+from ocean_bench.rng import SeedGenerators
 
 OBS, ACT, B = 17, 6, 256
 
@@ -57,17 +58,17 @@ def test_rambo_adversarial_step(benchmark):
     agent = RAMBO(AgentConfig(algo="rambo"), OBS, ACT, adv_weight=3e-4, rollout_length=5)
     ens = EnsembleDynamics(OBS, ACT, DynamicsConfig())
     opt = agent._adversary_optimizer(ens)
-    real = ReplayBuffer(10_000, OBS, ACT)
-    real.add(_batch(10_000))
+    real = ReplayBuffer(10_000, OBS, ACT)  # the dataset buffer: (1, n, ...) rows every seed samples
+    real.add({k: v.unsqueeze(0) for k, v in _batch(10_000).items()})
     term = termination_fn("walker2d")
-    gen = torch.Generator().manual_seed(0)
-    obs = real.sample(B, gen)["observations"]
+    rng = SeedGenerators([0])  # the one seed's data stream
+    obs = real.sample(B, rng)["observations"]  # (1, B, OBS)
 
     def step():
-        act, _ = agent.rollout_policy(obs, gen)
-        loss, _, _ = agent.adversarial_loss(ens, term, obs, act, real.sample(B, gen), gen)
+        act, _ = agent.rollout_policy(obs, rng)
+        loss, _, _ = agent.adversarial_loss(ens, term, obs, act, real.sample(B, rng), rng)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.sum().backward()
         opt.step()
 
     for _ in range(3):

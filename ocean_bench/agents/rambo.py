@@ -34,6 +34,12 @@ OfflineRL-Kit's model on normalised observations: ``DynamicsConfig.target_scale`
 density is the joint one over the target's dimensions, as in OfflineRL-Kit's later rambo.py (its
 earlier copies mix each dimension separately and sum the logs). One difference from its code, on
 purpose: BC batches are shuffled every epoch (its loop draws a permutation it then does not use).
+
+Shapes are the population's (batches (P, B, ...), losses and diagnostics (P,)), but a RAMBO run is one
+seed (P = 1): the adversary trains the run's one dynamics model, so each seed needs its own model and
+the constructor refuses more than one seed. Randomness: BC batches, adversarial rollouts, real batches
+and the model's samples come from the seeds' data stream (the ``rng`` the loop passes); the actor's
+noise in the BC loss from the agent stream (``self.rng``), as in SAC's update.
 """
 
 from __future__ import annotations
@@ -43,29 +49,32 @@ import math
 import torch
 from torch import nn
 
+from ocean_bench import OceanBenchError
 from ocean_bench.agents.sac import SAC
 from ocean_bench.config import AgentConfig
 from ocean_bench.dynamics.ensemble import EnsembleDynamics
 from ocean_bench.dynamics.train import ensemble_loss
 from ocean_bench.envs import TerminationFn
-from ocean_bench.nn import TanhGaussianActor
+from ocean_bench.nn import EnsembleTanhGaussianActor
+from ocean_bench.rng import SeedGenerators
 
 
 class ObsNormalizer(nn.Module):
-    """(..., obs_dim) -> (obs - mean) / std with the dataset's mean and std (+ 1e-3, as OfflineRL-Kit).
-    Identity until :meth:`fit`."""
+    """(P, B, obs_dim) -> (obs - mean) / std with the dataset's mean and std (+ 1e-3, as OfflineRL-Kit);
+    ``mean``, ``std`` are (P, 1, obs_dim) buffers (population first, like every tensor of the agent's
+    state), the same for every seed. Identity until :meth:`fit`."""
 
-    def __init__(self, obs_dim: int, eps: float = 1e-3) -> None:
+    def __init__(self, obs_dim: int, members: int = 1, eps: float = 1e-3) -> None:
         super().__init__()
         self.eps = eps
-        self.register_buffer("mean", torch.zeros(obs_dim))
-        self.register_buffer("std", torch.ones(obs_dim))
+        self.register_buffer("mean", torch.zeros(members, 1, obs_dim))
+        self.register_buffer("std", torch.ones(members, 1, obs_dim))
 
     @torch.no_grad()
     def fit(self, obs: torch.Tensor) -> None:
         """obs (N, obs_dim): population mean and std per dimension."""
-        self.mean.copy_(obs.mean(0))
-        self.std.copy_(obs.std(0, unbiased=False) + self.eps)
+        self.mean.copy_(obs.mean(0).expand_as(self.mean))
+        self.std.copy_((obs.std(0, unbiased=False) + self.eps).expand_as(self.std))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return (obs - self.mean) / self.std
@@ -83,9 +92,10 @@ class NormalizedInput(nn.Module):
         return self.net(self.normalizer(obs), *rest, **kwargs)
 
 
-def actor_log_prob(actor: TanhGaussianActor, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-    """log pi(a|s) of given actions: obs (B, obs_dim) as the actor takes them, action (B, A) in [-1, 1]
-    -> (B,). The inverse tanh is clamped (1 +- a >= 1e-6) so dataset actions on the bounds stay finite."""
+def actor_log_prob(actor: EnsembleTanhGaussianActor, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """log pi(a|s) of given actions: obs (P, B, obs_dim) as the actor takes them, action (P, B, A) in
+    [-1, 1] -> (P, B). The inverse tanh is clamped (1 +- a >= 1e-6) so dataset actions on the bounds
+    stay finite."""
     mu, log_std = actor.gaussian(obs)
     pre = 0.5 * (torch.log((1 + action).clamp_min(1e-6)) - torch.log((1 - action).clamp_min(1e-6)))
     z = (pre - mu) / log_std.exp()
@@ -101,120 +111,130 @@ def mixture_log_prob(mean: torch.Tensor, logvar: torch.Tensor, x: torch.Tensor) 
 
 class RAMBO(SAC):
     """``adv_weight``: weight of the adversarial term; ``rollout_length``: the run's model rollout
-    length (the adversarial rollouts' length unless ``cfg.adv_rollout_length`` is set)."""
+    length (the adversarial rollouts' length unless ``cfg.adv_rollout_length`` is set); ``seeds``: one."""
 
     def __init__(self, cfg: AgentConfig, obs_dim: int, act_dim: int, adv_weight: float, rollout_length: int,
-                 device: str = "cpu") -> None:
-        super().__init__(cfg, obs_dim, act_dim, device)
+                 device: str = "cpu", seeds: list[int] | tuple[int, ...] = (0,)) -> None:
+        if len(seeds) != 1:
+            raise OceanBenchError(f"RAMBO trains one seed per process (got seeds {list(seeds)}): "
+                                  "its adversarial model update is per seed")
+        super().__init__(cfg, obs_dim, act_dim, device, seeds=seeds)
         self.adv_weight = adv_weight
         self.adv_rollout_length = cfg.adv_rollout_length or rollout_length
         # one normaliser shared by the actor, the critics and the target critics (a module without
         # parameters: the optimisers and the Polyak update see the same parameters as before)
-        self.obs_norm = ObsNormalizer(obs_dim).to(device)
+        self.obs_norm = ObsNormalizer(obs_dim, self.population).to(device)
         self.actor = NormalizedInput(self.actor, self.obs_norm)
         self.critic = NormalizedInput(self.critic, self.obs_norm)
         self.critic_target = NormalizedInput(self.critic_target, self.obs_norm)
         self.adv_opt: torch.optim.Optimizer | None = None
         self._adv_opt_state: dict | None = None  # restored from a checkpoint before the optimiser exists
-        self.bc_losses: list[float] = []
-        self.adv_info: dict[str, float] = {}
+        self.bc_losses = torch.zeros(self.population, 0, device=device)
+        self.adv_info: dict[str, torch.Tensor] = {}
 
     # -- before training -----------------------------------------------------------------------
-    def pretrain(self, real, generator: torch.Generator | None = None) -> None:
-        """Fit the observation normaliser on the dataset, then behaviour-clone the actor."""
-        obs, act = real.data["observations"][:real.size], real.data["actions"][:real.size]
+    def pretrain(self, real, rng: SeedGenerators) -> None:
+        """Fit the observation normaliser on the dataset (``real``: the buffer of its rows every seed
+        samples from), then behaviour-clone the actor; ``rng``: the seeds' data stream."""
+        n = int(real.size[0])  # once, before training
+        obs, act = real.data["observations"][0, :n], real.data["actions"][0, :n]
         self.obs_norm.fit(obs)
-        self.bc_losses = self.behaviour_clone(obs, act, generator)
+        self.bc_losses = self.behaviour_clone(obs, act, rng)
 
-    def bc_loss(self, obs: torch.Tensor, act: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """obs (B, obs_dim) raw, act (B, A) -> scalar: mean of (a~ - a)^2 with a~ ~ pi(.|s)
-        (``bc_objective`` "mse"), or -E log pi(a|s) ("nll")."""
+    def bc_loss(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """obs (P, B, obs_dim) raw, act (P, B, A) -> (P,): mean of (a~ - a)^2 with a~ ~ pi(.|s) (noise
+        from the agent stream; ``bc_objective`` "mse"), or -E log pi(a|s) ("nll")."""
         if self.cfg.bc_objective == "mse":
-            sampled, _, _ = self.actor(obs, generator)
-            return (sampled - act).square().mean()
-        return -actor_log_prob(self.actor.net, self.obs_norm(obs), act).mean()
+            sampled, _, _ = self.actor(obs, self.rng)
+            return (sampled - act).square().mean(dim=(1, 2))
+        return -actor_log_prob(self.actor.net, self.obs_norm(obs), act).mean(dim=1)
 
-    def behaviour_clone(self, obs: torch.Tensor, act: torch.Tensor,
-                        generator: torch.Generator | None = None) -> list[float]:
-        """``cfg.bc_epochs`` epochs of shuffled minibatches (the last partial batch dropped) with a
-        fresh Adam at ``cfg.bc_lr``. obs (N, obs_dim), act (N, A). Returns each epoch's mean loss."""
+    def behaviour_clone(self, obs: torch.Tensor, act: torch.Tensor, rng: SeedGenerators) -> torch.Tensor:
+        """``cfg.bc_epochs`` epochs of minibatches from a fresh permutation per seed and epoch (the last
+        partial batch dropped) with a fresh Adam at ``cfg.bc_lr``. obs (N, obs_dim), act (N, A): the
+        dataset. Returns (P, bc_epochs): each seed's mean loss per epoch (device tensor)."""
         cfg = self.cfg
         opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.bc_lr, foreach=True)
         n = len(obs)
         bs = min(cfg.bc_batch_size, n)
         losses = []
         for _ in range(cfg.bc_epochs):
-            perm = torch.randperm(n, generator=generator, device=obs.device)
-            total = torch.zeros((), device=obs.device)
+            # a uniform permutation per seed: the order of float64 uniforms (ties have probability ~0)
+            perm = rng.rand(n, dtype=torch.float64).argsort(dim=1, stable=True)      # (P, n)
+            total = torch.zeros(self.population, device=obs.device)
             for b in range(n // bs):
-                idx = perm[b * bs:(b + 1) * bs]
-                loss = self.bc_loss(obs[idx], act[idx], generator)
+                idx = perm[:, b * bs:(b + 1) * bs]
+                loss = self.bc_loss(obs[idx], act[idx])
                 opt.zero_grad(set_to_none=True)
-                loss.backward()
+                loss.sum().backward()
                 opt.step()
                 total += loss.detach()
-            losses.append(float(total) / (n // bs))
-        return losses
+            losses.append(total / max(1, n // bs))
+        return torch.stack(losses, dim=1) if losses else torch.zeros(self.population, 0, device=obs.device)
 
     # -- the adversarial model update ----------------------------------------------------------
     def adversarial_loss(self, ensemble: EnsembleDynamics, termination: TerminationFn, obs: torch.Tensor,
                          act: torch.Tensor, real_batch: dict[str, torch.Tensor],
-                         generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, dict]:
-        """L(phi) for one batch. obs (B, obs_dim), act (B, A): the rollout's states and the policy's
-        actions; real_batch: dataset transitions (B', ...) for the NLL term. Returns the scalar loss
-        (differentiable in the ensemble only), next_obs (B, obs_dim) sampled from a random elite per
-        row, and detached scalars adv_loss, nll_loss, advantage_raw (mean of A before
+                         rng: SeedGenerators) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        """L(phi) for one batch of the one seed (P = 1). obs (1, B, obs_dim), act (1, B, A): the
+        rollout's states and the policy's actions; real_batch: dataset transitions (1, B', ...) for the
+        NLL term; ``rng``: the seed's data stream (elite choice and sampling noise). Returns the (1,)
+        loss (differentiable in the ensemble only), next_obs (1, B, obs_dim) sampled from a random elite
+        per row, and detached (1,) adv_loss, nll_loss, advantage_raw (mean of A before
         standardisation), log_prob (mean)."""
         elites = ensemble.elites
-        mean, logvar = ensemble(torch.cat([obs, act], dim=-1), elites)  # (K, B, obs_dim + 1)
-        rows = torch.arange(len(obs), device=obs.device)
+        B = obs.shape[1]
+        x = torch.cat([obs, act], dim=-1)[0]
+        mean, logvar = ensemble(x, elites)  # (K, B, obs_dim + 1)
+        rows = torch.arange(B, device=obs.device)
         with torch.no_grad():
-            pick = torch.randint(len(elites), (len(obs),), generator=generator, device=obs.device)
+            pick = rng.randint(len(elites), B)[0]
             mu, std = mean[pick, rows], (0.5 * logvar[pick, rows]).exp()
-            noise = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
-            sample = mu + std * noise  # (B, obs_dim + 1) = [s' - s, r]
-            next_obs, reward = obs + sample[:, :-1], sample[:, -1]
-            done = termination(next_obs).float()
-            next_q = self.critic(next_obs, self.act(next_obs, deterministic=True)).amin(0)
-            advantage = reward + self.cfg.gamma * (1.0 - done) * next_q - self.critic(obs, act).amin(0)
-            adv_raw = advantage.mean()
-            advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-6)
-        log_prob = mixture_log_prob(mean, logvar, sample)  # (B,), gradient through mean and logvar
-        adv_loss = (advantage * log_prob).mean()
+            sample = mu + std * rng.randn(*mu.shape, dtype=mu.dtype)[0]   # (B, obs_dim + 1) = [s' - s, r]
+            next_obs, reward = obs + sample[:, :-1], sample[:, -1].unsqueeze(0)  # (1, B, obs_dim), (1, B)
+            done = termination(next_obs.flatten(0, 1)).view(1, B).float()
+            next_q = self.critic(next_obs, self.act(next_obs, deterministic=True)).amin(1)
+            advantage = reward + self.cfg.gamma * (1.0 - done) * next_q - self.critic(obs, act).amin(1)  # (1, B)
+            adv_raw = advantage.mean(dim=1)
+            advantage = (advantage - advantage.mean(dim=1, keepdim=True)) / \
+                (advantage.std(dim=1, keepdim=True) + 1e-6)
+        log_prob = mixture_log_prob(mean, logvar, sample).unsqueeze(0)  # (1, B), gradient through mean and logvar
+        adv_loss = (advantage * log_prob).mean(dim=1)
 
-        inputs = torch.cat([real_batch["observations"], real_batch["actions"]], dim=-1)
+        inputs = torch.cat([real_batch["observations"], real_batch["actions"]], dim=-1)[0]
         targets = torch.cat([real_batch["next_observations"] - real_batch["observations"],
-                             real_batch["rewards"][:, None]], dim=-1)
+                             real_batch["rewards"].unsqueeze(-1)], dim=-1)[0]
         E = ensemble.cfg.num_members
-        nll = ensemble_loss(ensemble, inputs.expand(E, *inputs.shape), targets.expand(E, *targets.shape))
+        nll = ensemble_loss(ensemble, inputs.expand(E, *inputs.shape), targets.expand(E, *targets.shape)).view(1)
         loss = self.adv_weight * adv_loss + nll
         info = {"adv_loss": adv_loss.detach(), "nll_loss": nll.detach(), "advantage_raw": adv_raw,
-                "log_prob": log_prob.mean().detach()}
+                "log_prob": log_prob.detach().mean(dim=1)}
         return loss, next_obs, info
 
-    def adversarial_update(self, model, real, generator: torch.Generator | None = None) -> dict[str, float]:
+    def adversarial_update(self, model, real, rng: SeedGenerators) -> dict[str, torch.Tensor]:
         """``cfg.adv_steps`` Adam steps on ``model.ensemble`` (trained in place, through the module
-        itself: the DynamicsModel's own methods are no-grad). Returns the mean of each info value."""
+        itself: the DynamicsModel's own methods are no-grad); ``rng``: the seed's data stream. Returns
+        the mean of each info value, (1,) device tensors (no host sync)."""
         cfg = self.cfg
         ensemble = model.ensemble
         opt = self._adversary_optimizer(ensemble)
         sums: dict[str, torch.Tensor] = {}
         steps = 0
         while steps < cfg.adv_steps:
-            obs = real.sample(cfg.adv_batch_size, generator)["observations"]
+            obs = real.sample(cfg.adv_batch_size, rng)["observations"]
             for _ in range(self.adv_rollout_length):
-                act, _ = self.rollout_policy(obs, generator)
+                act, _ = self.rollout_policy(obs, rng)
                 loss, obs, info = self.adversarial_loss(ensemble, model.termination, obs, act,
-                                                        real.sample(cfg.adv_batch_size, generator), generator)
+                                                        real.sample(cfg.adv_batch_size, rng), rng)
                 opt.zero_grad(set_to_none=True)
-                loss.backward()
+                loss.sum().backward()
                 opt.step()
                 for k, v in info.items():
-                    sums[k] = sums.get(k, 0.0) + v
+                    sums[k] = sums[k] + v if k in sums else v
                 steps += 1
                 if steps == cfg.adv_steps:
                     break
-        self.adv_info = {k: float(v) / steps for k, v in sums.items()}
+        self.adv_info = {k: v / steps for k, v in sums.items()}
         return self.adv_info
 
     def _adversary_optimizer(self, ensemble: EnsembleDynamics) -> torch.optim.Optimizer:
@@ -226,15 +246,16 @@ class RAMBO(SAC):
                 self._adv_opt_state = None
         return self.adv_opt
 
-    def diagnostics(self) -> dict[str, float]:
-        """Means over the latest adversarial update (adv_loss, nll_loss, ...)."""
+    def diagnostics(self) -> dict[str, torch.Tensor]:
+        """(P,) means over the latest adversarial update (adv_loss, nll_loss, ...)."""
         return dict(self.adv_info)
 
-    def update_model(self, step: int, model, real, generator: torch.Generator | None = None) -> bool:
-        """After policy step ``step`` (1-based): the adversarial update every ``cfg.adv_update_freq`` steps."""
+    def update_model(self, step: int, model, real, rng: SeedGenerators) -> bool:
+        """After policy step ``step`` (1-based): the adversarial update every ``cfg.adv_update_freq``
+        steps, with the seed's data stream ``rng``."""
         if self.cfg.adv_update_freq <= 0 or step % self.cfg.adv_update_freq:
             return False
-        self.adversarial_update(model, real, generator)
+        self.adversarial_update(model, real, rng)
         return True  # the dynamics changed (the loop recomputes OCEAN's u_max only if the run asks)
 
     # -- checkpoints ---------------------------------------------------------------------------

@@ -17,6 +17,7 @@ from ocean_bench.dynamics.ensemble import DynamicsModel, EnsembleDynamics
 from ocean_bench.dynamics.train import dynamics_cache_key, member_indices
 from ocean_bench.envs import termination_fn
 from ocean_bench.profiles import apply_profile
+from ocean_bench.rng import SeedGenerators
 from ocean_bench.rollout import make_rollout
 from ocean_bench.train import in_tail, resolved_settings
 
@@ -204,9 +205,11 @@ def test_model_buffer_keeps_five_epochs_of_refills():
 
 def test_rambo_bc_regresses_a_sampled_action():
     agent = RAMBO(AgentConfig(algo="rambo", hidden=(8,)), OBS, ACT, adv_weight=0.0, rollout_length=1)
-    obs, act = torch.randn(16, OBS), torch.rand(16, ACT) * 2 - 1
-    loss = agent.bc_loss(obs, act, torch.Generator().manual_seed(3))
-    sampled, _, _ = agent.actor(obs, torch.Generator().manual_seed(3))
+    obs, act = torch.randn(1, 16, OBS), torch.rand(1, 16, ACT) * 2 - 1
+    before = agent.rng.get_state()
+    loss = agent.bc_loss(obs, act)  # (P,) = (1,), the action's noise from the agent stream
+    agent.rng.set_state(before)
+    sampled, _, _ = agent.actor(obs, agent.rng)
     assert float(loss.detach()) == pytest.approx(float((sampled - act).square().mean().detach()))
     nll = RAMBO(AgentConfig(algo="rambo", hidden=(8,), bc_objective="nll"), OBS, ACT, 0.0, 1)
     nll.actor.load_state_dict(agent.actor.state_dict())
@@ -224,8 +227,8 @@ def test_rambo_bc_shrinks_the_policy_std_as_offlinerl_kits():
         agent = RAMBO(AgentConfig(algo="rambo", hidden=(64, 64), bc_objective=objective, bc_epochs=15,
                                   bc_lr=1e-3), OBS, ACT, 0.0, 1)
         agent.obs_norm.fit(obs)
-        agent.behaviour_clone(obs, act, torch.Generator().manual_seed(0))
-        _, log_std = agent.actor.net.gaussian(agent.obs_norm(obs))
+        agent.behaviour_clone(obs, act, SeedGenerators([0]))
+        _, log_std = agent.actor.net.gaussian(agent.obs_norm(obs[None]))
         return float(log_std.exp().mean())
 
     assert std_after("mse") < 0.5 * std_after("nll")

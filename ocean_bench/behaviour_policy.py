@@ -8,9 +8,9 @@ step after ``start_steps`` uniform-random steps).
 
 Everything a run needs to continue lives in ``cache_dir()/behaviour/<env>/``:
 
-- ``state.pt``: agent state_dict (actor, critics, targets, temperature, optimizers), RNG states
-  (numpy action RNG, torch global RNG used by SAC's updates, torch generators for acting and
-  batch sampling), the env's exact MuJoCo integration state (``mj_getState``) and time-limit
+- ``state.pt``: agent state_dict (actor, critics, targets, temperature, optimizers, the generator of
+  its updates' noise), RNG states (numpy action RNG, the generators for acting and batch
+  sampling), the env's exact MuJoCo integration state (``mj_getState``) and time-limit
   counter, the step, the episode counter, the evaluation history, the config;
 - ``buffer/rows_<a>_<b>.pt``: replay-buffer rows ``[a, b)`` (one file per checkpoint interval; row r
   sits at ring position r % capacity, so the buffer is rebuilt exactly);
@@ -56,12 +56,15 @@ from ocean_bench.data.snapshots import (
 from ocean_bench.data.tasks import ENVS, get_task
 from ocean_bench.envs import eval_env_spec, make_env
 from ocean_bench.evaluate import EnvPool, evaluate
+from ocean_bench.rng import SeedGenerators
 
 #: rlkit's SAC settings, which D4RL's behaviour policies were trained with (lr 3e-4 everywhere)
 ONLINE_AGENT = AgentConfig(algo="sac", actor_lr=3e-4, critic_lr=3e-4, alpha_lr=3e-4)
 _MJ_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 #: the AgentConfig fields :class:`~ocean_bench.agents.sac.SAC` uses
 SAC_FIELDS = ("actor_lr", "critic_lr", "alpha_lr", "gamma", "tau", "batch_size", "hidden")
+#: layout of ``state.pt``: the agent a population of one seed (issue 18), its generators per seed
+CHECKPOINT_LAYOUT = "population-v1"
 
 
 @dataclass(frozen=True)
@@ -137,9 +140,10 @@ def _set_env_state(env, state: dict) -> None:
 
 
 def _buffer_rows(buf: ReplayBuffer, a: int, b: int) -> dict[str, torch.Tensor]:
-    """Rows ``[a, b)`` of the stream added so far (b - a <= capacity): dict of (b - a, ...) tensors."""
+    """Rows ``[a, b)`` of the stream added so far (b - a <= capacity) to the one-seed buffer: dict of
+    (b - a, ...) tensors."""
     idx = torch.arange(a, b) % buf.capacity
-    return {k: buf.data[k][idx].clone() for k in KEYS}
+    return {k: buf.data[k][0, idx].clone() for k in KEYS}
 
 
 def _rebuild_buffer(buf: ReplayBuffer, folder: Path, step: int) -> None:
@@ -156,12 +160,12 @@ def _rebuild_buffer(buf: ReplayBuffer, folder: Path, step: int) -> None:
         lo, hi = max(a, first), min(b, step)
         idx = torch.arange(lo, hi) % buf.capacity
         for k in KEYS:
-            buf.data[k][idx] = rows[k][lo - a: hi - a]
+            buf.data[k][0, idx] = rows[k][lo - a: hi - a]
         covered = max(covered, hi)
     if covered < step:
         raise OceanBenchError(f"replay-buffer rows {covered}..{step} are missing under {folder}; "
                               f"the checkpoint cannot be resumed (delete {folder.parent} to start over)")
-    buf.ptr, buf.size = step % buf.capacity, min(step, buf.capacity)
+    buf.ptr, buf.size = torch.tensor([step % buf.capacity]), torch.tensor([min(step, buf.capacity)])
 
 
 def _prune_chunks(folder: Path, step: int, capacity: int) -> None:
@@ -191,12 +195,13 @@ def train_behaviour(cfg: BehaviourConfig, progress: ProgressFn | None = None) ->
 def _train(cfg: BehaviourConfig, folder: Path, progress: ProgressFn) -> dict:
     task = get_task(f"{cfg.env}-medium-v2")
     obs_dim, act_dim = task.obs_dim, task.act_dim
-    torch.manual_seed(cfg.seed)  # SAC's own sampling (updates) uses the global torch RNG
-    agent = SAC(cfg.agent, obs_dim, act_dim)
+    # a population of one seed: networks initialised under torch.manual_seed(cfg.seed), the updates'
+    # noise from the agent's own generator (in its state_dict)
+    agent = SAC(cfg.agent, obs_dim, act_dim, seeds=[cfg.seed])
     buf = ReplayBuffer(cfg.buffer_capacity, obs_dim, act_dim)
     np_rng = np.random.default_rng(cfg.seed)
-    gen_act = torch.Generator().manual_seed(cfg.seed + 1)
-    gen_buf = torch.Generator().manual_seed(cfg.seed + 2)
+    gen_act = SeedGenerators([cfg.seed], offset=1)  # the actions' noise
+    gen_buf = SeedGenerators([cfg.seed], offset=2)  # the batches
     env = make_env(cfg.env)
     low, high = env.action_space.low, env.action_space.high
     obs, _ = env.reset(seed=cfg.seed)
@@ -214,13 +219,15 @@ def _train(cfg: BehaviourConfig, folder: Path, progress: ProgressFn) -> dict:
         if st["identity"] != json.dumps(cfg.identity(), sort_keys=True):
             raise OceanBenchError(f"checkpoint {state_path} was made with other settings "
                                   f"({st['identity']}); use them or delete {folder}")
+        if st.get("layout") != CHECKPOINT_LAYOUT:
+            raise OceanBenchError(f"checkpoint {state_path} is of an older layout (before the population "
+                                  f"agent, {CHECKPOINT_LAYOUT}); delete {folder} to start over")
         agent.load_state_dict(st["agent"])
         step, episode, ep_ret, ep_len = st["step"], st["episode"], st["ep_ret"], st["ep_len"]
         elapsed, history, train_returns = st["elapsed"], st["history"], st["train_returns"]
         np_rng.bit_generator.state = json.loads(st["np_rng"])
-        torch.set_rng_state(st["torch_rng"])
-        gen_act.set_state(st["gen_act"])
-        gen_buf.set_state(st["gen_buf"])
+        gen_act.set_state(list(st["gen_act"]))
+        gen_buf.set_state(list(st["gen_buf"]))
         _set_env_state(env, st["env"])
         obs = st["obs"].numpy().copy()
         _rebuild_buffer(buf, folder / "buffer", step)
@@ -235,7 +242,7 @@ def _train(cfg: BehaviourConfig, folder: Path, progress: ProgressFn) -> dict:
 
     pool = EnvPool(eval_env_spec(task.name, "builtin"))  # the v5 env the built-in data come from
     t0 = time.perf_counter()
-    obs_t = torch.empty(1, obs_dim)
+    obs_t = torch.empty(1, 1, obs_dim)  # (P = 1, B = 1, obs_dim)
 
     def checkpoint() -> None:
         nonlocal last_ckpt
@@ -243,11 +250,12 @@ def _train(cfg: BehaviourConfig, folder: Path, progress: ProgressFn) -> dict:
             _atomic_save(_buffer_rows(buf, last_ckpt, step), folder / "buffer" / f"rows_{last_ckpt:08d}_{step:08d}.pt")
         _atomic_save({
             "identity": json.dumps(cfg.identity(), sort_keys=True), "total_steps": cfg.total_steps,
-            "agent": agent.state_dict(),
+            "layout": CHECKPOINT_LAYOUT, "agent": agent.state_dict(),
             "step": step, "episode": episode, "ep_ret": ep_ret, "ep_len": ep_len,
             "elapsed": elapsed + time.perf_counter() - t0, "history": history, "train_returns": train_returns,
-            "np_rng": json.dumps(np_rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
-            "gen_act": gen_act.get_state(), "gen_buf": gen_buf.get_state(), "env": _env_state(env),
+            "np_rng": json.dumps(np_rng.bit_generator.state),
+            "gen_act": torch.stack(gen_act.get_state()), "gen_buf": torch.stack(gen_buf.get_state()),
+            "env": _env_state(env),
             "obs": torch.from_numpy(np.asarray(obs, dtype=np.float64)),
         }, folder / "state.pt")
         _prune_chunks(folder / "buffer", step, buf.capacity)
@@ -273,15 +281,15 @@ def _train(cfg: BehaviourConfig, folder: Path, progress: ProgressFn) -> dict:
             if step < cfg.start_steps:
                 action = np_rng.uniform(low, high).astype(np.float32)
             else:
-                obs_t.copy_(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
+                obs_t.copy_(torch.as_tensor(obs, dtype=torch.float32))
                 with torch.no_grad():
-                    action = agent.actor(obs_t, gen_act)[0][0].numpy()
+                    action = agent.actor(obs_t, gen_act)[0][0, 0].numpy()
             next_obs, reward, terminated, truncated, _ = env.step(action)
-            buf.add({"observations": torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0),
-                     "actions": torch.as_tensor(action, dtype=torch.float32).unsqueeze(0),
-                     "rewards": torch.tensor([reward], dtype=torch.float32),
-                     "next_observations": torch.as_tensor(next_obs, dtype=torch.float32).unsqueeze(0),
-                     "terminals": torch.tensor([float(terminated)])})
+            buf.add({"observations": torch.as_tensor(obs, dtype=torch.float32).view(1, 1, -1),  # (P', m, ...)
+                     "actions": torch.as_tensor(action, dtype=torch.float32).view(1, 1, -1),
+                     "rewards": torch.tensor([[reward]], dtype=torch.float32),
+                     "next_observations": torch.as_tensor(next_obs, dtype=torch.float32).view(1, 1, -1),
+                     "terminals": torch.tensor([[float(terminated)]])})
             step += 1
             ep_ret += float(reward)
             ep_len += 1

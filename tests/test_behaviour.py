@@ -22,10 +22,17 @@ from ocean_bench.config import AgentConfig
 from ocean_bench.data.builtin import builtin_path, load_builtin
 from ocean_bench.data.dataset import FIELDS
 from ocean_bench.data.policy_data import generate_policy_data, policy_key
-from ocean_bench.data.snapshots import actor_from_state, load_snapshot, save_snapshot, snapshot_state
+from ocean_bench.data.snapshots import (
+    actor_from_state,
+    load_snapshot,
+    save_snapshot,
+    single_actor_state,
+    snapshot_state,
+)
 from ocean_bench.data.tasks import all_task_names
 from ocean_bench.envs import hopper_terminated
-from ocean_bench.nn import TanhGaussianActor
+from ocean_bench.nn import EnsembleTanhGaussianActor, TanhGaussianActor
+from ocean_bench.rng import SeedGenerators
 
 TINY = {"start_steps": 50, "eval_every": 40, "checkpoint_every": 40, "eval_episodes": 1,
         "buffer_capacity": 100, "agent": AgentConfig(hidden=(32, 32))}
@@ -61,7 +68,9 @@ def test_resume_is_exact(tmp_path, monkeypatch):
         for k, v in ref_state["agent"][part].items():
             assert torch.equal(v, state["agent"][part][k]), (part, k)
     assert torch.equal(ref_state["agent"]["log_alpha"], state["agent"]["log_alpha"])
-    assert torch.equal(ref_state["torch_rng"], state["torch_rng"])
+    for gen in ("gen_act", "gen_buf"):  # the acting and batch streams, and the agent's update noise
+        assert torch.equal(ref_state[gen], state[gen])
+    assert torch.equal(ref_state["agent"]["rng"], state["agent"]["rng"])
     scores = {h["step"]: h["normalized_mean"] for h in out["history"]}
     assert [(h["step"], h["normalized_mean"]) for h in ref["history"]] == \
         [(s, scores[s]) for s in (40, 80, 120, 160, 170)]
@@ -77,25 +86,63 @@ def test_resume_is_exact(tmp_path, monkeypatch):
 
     step, _, _, budget = read_history("hopper")
     assert step >= budget
+    # a checkpoint of the single-actor agent (before populations) is refused in one line, not misread
+    old = {k: v for k, v in after.items() if k != "layout"}
+    torch.save(old, run_dir("hopper") / "state.pt")
+    with pytest.raises(OceanBenchError, match=r"older layout .*delete .* to start over$"):
+        train_behaviour(_tiny("hopper", 200))
 
 
 def test_snapshot_roundtrips_through_fp16_and_weights_only(tmp_path):
     torch.manual_seed(0)
-    actor = TanhGaussianActor(11, 3, (32, 32))
+    actor = EnsembleTanhGaussianActor(1, 11, 3, (32, 32))
     state = snapshot_state(actor, "hopper", 1234, (32, 32))
+    assert (state["obs_dim"], state["act_dim"]) == (11, 3)
     save_snapshot(state, tmp_path / "s.pt")
     raw = torch.load(tmp_path / "s.pt", weights_only=True)
     assert all(v.dtype == torch.float16 for v in raw["state_dict"].values())
+    # the shipped layout: the single actor's nn.Linear keys and (out, in) weights
+    assert {k: tuple(v.shape) for k, v in raw["state_dict"].items()} == \
+        {k: tuple(v.shape) for k, v in TanhGaussianActor(11, 3, (32, 32)).state_dict().items()}
     rng_before = torch.get_rng_state()
     loaded = actor_from_state(load_snapshot(tmp_path / "s.pt"))
     assert torch.equal(rng_before, torch.get_rng_state())  # loading never moves the training RNG
-    for k, v in actor.state_dict().items():
+    for k, v in single_actor_state(actor).items():
         assert torch.equal(loaded.state_dict()[k], v.half().float())
     obs = torch.randn(5, 11)
-    assert torch.allclose(loaded(obs)[2], actor(obs)[2], atol=1e-2)
+    assert torch.allclose(loaded(obs)[2], actor(obs[None], deterministic=True)[2][0], atol=1e-2)
     (tmp_path / "bad.pt").write_bytes(b"nope")
     with pytest.raises(OceanBenchError, match="unreadable"):
         load_snapshot(tmp_path / "bad.pt")
+
+
+def test_snapshot_of_a_trained_population_actor_acts_as_that_seed():
+    """Seed 7's member of a trained 2-seed SAC, as a TanhGaussianActor: the same mean and sampled
+    actions (same noise) as the population actor, exactly up to float rounding in fp32 and up to
+    fp16 rounding of the weights through a snapshot."""
+    from ocean_bench.agents.sac import SAC
+
+    sac = SAC(AgentConfig(hidden=(32, 32), actor_lr=1e-2), 11, 3, seeds=[3, 7])
+    data = SeedGenerators([3, 7])
+    batch = {"observations": data.randn(64, 11), "actions": data.rand(64, 3) * 2 - 1, "rewards": data.randn(64),
+             "next_observations": data.randn(64, 11), "terminals": torch.zeros(2, 64)}
+    w0 = sac.actor.net.out.weight.detach().clone()
+    for _ in range(20):
+        sac.update(batch)
+    assert not torch.equal(sac.actor.net.out.weight, w0)
+    obs = torch.randn(40, 11) * 3
+    with torch.no_grad():
+        sample, _, mean = sac.actor(obs.expand(2, 40, 11), SeedGenerators([3, 7], offset=5))
+        exact = TanhGaussianActor(11, 3, (32, 32))
+        exact.load_state_dict(single_actor_state(sac.actor, member=1))
+        s1, _, m1 = exact(obs, torch.Generator().manual_seed(7 + 5))
+        torch.testing.assert_close(m1, mean[1])
+        torch.testing.assert_close(s1, sample[1])
+        assert not torch.allclose(m1, mean[0], atol=1e-3)  # the other seed's member acts otherwise
+        snap = actor_from_state(snapshot_state(sac.actor, "hopper", 20, (32, 32), member=1))
+        s2, _, m2 = snap(obs, torch.Generator().manual_seed(7 + 5))
+        torch.testing.assert_close(m2, mean[1], atol=1e-2, rtol=0)
+        torch.testing.assert_close(s2, sample[1], atol=1e-2, rtol=0)
 
 
 def test_replay_segments_follow_d4rl_recipe():

@@ -1,7 +1,9 @@
 """Behaviour-policy actor snapshots: small fp16 files, and the shipped per-env records.
 
-A snapshot is the actor of the project's SAC (:class:`~ocean_bench.nn.TanhGaussianActor`)
-only, its weights stored as float16 (a hidden [256, 256] actor is ~145 kB). It is written with
+A snapshot is one member of the project's SAC actor (a population's
+:class:`~ocean_bench.nn.EnsembleTanhGaussianActor`) kept as a single
+:class:`~ocean_bench.nn.TanhGaussianActor` (``nn.Linear`` layout, see :func:`single_actor_state`),
+its weights stored as float16 (a hidden [256, 256] actor is ~145 kB). It is written with
 ``torch.save`` and read with ``weights_only=True``; the weights are cast back to float32 on load,
 so a loaded snapshot is exactly the policy that was evaluated when the snapshot was taken
 (:mod:`ocean_bench.behaviour_policy` evaluates the fp16 round trip, not the fp32 training actor).
@@ -22,7 +24,7 @@ from pathlib import Path
 import torch
 
 from ocean_bench import OceanBenchError
-from ocean_bench.nn import TanhGaussianActor
+from ocean_bench.nn import EnsembleTanhGaussianActor, TanhGaussianActor
 
 FORMAT = "ocean-bench-actor-v1"
 RECORD = "behaviour.json"
@@ -35,13 +37,30 @@ def behaviour_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "behaviour"
 
 
-def snapshot_state(actor: TanhGaussianActor, env: str, step: int, hidden: tuple[int, ...]) -> dict:
-    """The fp16 snapshot of ``actor`` as a plain dict (tensors, ints, strs: ``weights_only``-safe)."""
-    obs_dim = actor.trunk[0].in_features if len(actor.trunk) else actor.head.in_features
-    act_dim = actor.head.out_features // 2
+def single_actor_state(actor: EnsembleTanhGaussianActor, member: int = 0) -> dict[str, torch.Tensor]:
+    """Member ``member`` of a population actor as a :class:`~ocean_bench.nn.TanhGaussianActor` state
+    dict: hidden layer i's EnsembleLinear weight (E, in, out) and bias (E, 1, out) become
+    ``trunk.{2i}.weight`` (out, in) and ``trunk.{2i}.bias`` (out,), the output layer ``head.weight``,
+    ``head.bias`` (the same [mean | log-std] order of the outputs)."""
+    layers = actor.net.layers
+    names = [f"trunk.{2 * i}" for i in range(len(layers) - 1)] + ["head"]
+    state = {}
+    for name, layer in zip(names, layers):
+        state[f"{name}.weight"] = layer.weight.detach()[member].t()
+        state[f"{name}.bias"] = layer.bias.detach()[member, 0]
+    return state
+
+
+def snapshot_state(actor: EnsembleTanhGaussianActor, env: str, step: int, hidden: tuple[int, ...],
+                   member: int = 0) -> dict:
+    """The fp16 snapshot of member ``member`` of ``actor`` (SAC's population actor) as a plain dict
+    (tensors, ints, strs: ``weights_only``-safe) in the single actor's layout (:func:`single_actor_state`)."""
+    weights = single_actor_state(actor, member)
+    obs_dim = weights["trunk.0.weight" if "trunk.0.weight" in weights else "head.weight"].shape[1]
+    act_dim = weights["head.weight"].shape[0] // 2
     return {"format": FORMAT, "env": env, "step": int(step), "obs_dim": int(obs_dim), "act_dim": int(act_dim),
             "hidden": [int(h) for h in hidden],
-            "state_dict": {k: v.detach().to("cpu", torch.float16).clone() for k, v in actor.state_dict().items()}}
+            "state_dict": {k: v.to("cpu", torch.float16).contiguous().clone() for k, v in weights.items()}}
 
 
 def actor_from_state(state: dict) -> TanhGaussianActor:

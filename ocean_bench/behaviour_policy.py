@@ -63,7 +63,7 @@ ONLINE_AGENT = AgentConfig(algo="sac", actor_lr=3e-4, critic_lr=3e-4, alpha_lr=3
 _MJ_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 #: the AgentConfig fields :class:`~ocean_bench.agents.sac.SAC` uses
 SAC_FIELDS = ("actor_lr", "critic_lr", "alpha_lr", "gamma", "tau", "batch_size", "hidden")
-#: layout of ``state.pt``: the agent a population of one seed (issue 18), its generators per seed
+#: layout of ``state.pt``: the agent as a population of one seed (issue 18), one generator per stream
 CHECKPOINT_LAYOUT = "population-v1"
 
 

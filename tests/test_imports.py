@@ -39,7 +39,7 @@ ROOT = Path(ocean_bench.__file__).resolve().parent
 LAYERS = (
     ("ocean_bench.config",),
     ("ocean_bench.data", "ocean_bench.envs", "ocean_bench.evaluate", "ocean_bench.dynamics", "ocean_bench.rollout",
-     "ocean_bench.profiles"),
+     "ocean_bench.profiles", "ocean_bench.buffer", "ocean_bench.population"),
     ("ocean_bench.agents",),
     ("ocean_bench.behaviour_policy", "ocean_bench.train"),
     ("ocean_bench.suites", "ocean_bench.estimate", "ocean_bench.schedule", "ocean_bench.report",

@@ -31,11 +31,12 @@ def _rate(fn: Callable[[], object], seconds: float, device: str, windows: int = 
 
 
 @cache
-def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17, act_dim: int = 6
-                   ) -> dict[str, float]:
-    """Walker2d sizes, batch 256: SAC and COMBO updates/s, dynamics training steps/s (7 members),
-    model rows/s of one step with uncertainty (5 elites, 20,000 rows); each also with its opt-in
-    bf16 matmuls (``*_bf16``); and the model-free baselines' updates/s (CQL, TD3+BC, IQL; fp32)."""
+def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17, act_dim: int = 6,
+                   population: int = 1) -> dict[str, float]:
+    """Walker2d sizes, batch 256 per seed, a population of ``population`` seeds: SAC and COMBO
+    population updates/s, dynamics training steps/s (7 members), model rows/s of one step with
+    uncertainty (20,000 rows); each also with its opt-in bf16 matmuls (``*_bf16``); and the model-free
+    baselines' population updates/s (CQL, TD3+BC, IQL; fp32). Seed-steps/s = updates/s x population."""
     from ocean_bench.agents.combo import COMBO
     from ocean_bench.agents.cql import CQL
     from ocean_bench.agents.iql import IQL
@@ -48,18 +49,21 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
 
     torch.manual_seed(0)
     b = 256
-    batch = {"observations": torch.randn(1, b, obs_dim), "actions": torch.rand(1, b, act_dim) * 2 - 1,
-             "rewards": torch.randn(1, b), "next_observations": torch.randn(1, b, obs_dim),
-             "terminals": torch.zeros(1, b)}  # a population of one seed: (P, B, ...)
+    P = population
+    batch = {"observations": torch.randn(P, b, obs_dim), "actions": torch.rand(P, b, act_dim) * 2 - 1,
+             "rewards": torch.randn(P, b), "next_observations": torch.randn(P, b, obs_dim),
+             "terminals": torch.zeros(P, b)}
     batch = {k: v.to(device) for k, v in batch.items()}
-    sac = SAC(AgentConfig(), obs_dim, act_dim, device)
-    sac_bf16 = SAC(AgentConfig(precision="bf16"), obs_dim, act_dim, device)
-    combo = COMBO(AgentConfig(algo="combo"), obs_dim, act_dim, cql_weight=1.0, real_ratio=0.5, device=device)
+    seeds = list(range(P))
+    sac = SAC(AgentConfig(), obs_dim, act_dim, device, seeds=seeds)
+    sac_bf16 = SAC(AgentConfig(precision="bf16"), obs_dim, act_dim, device, seeds=seeds)
+    combo = COMBO(AgentConfig(algo="combo"), obs_dim, act_dim, cql_weight=1.0, real_ratio=0.5, device=device,
+                  seeds=seeds)
     combo_bf16 = COMBO(AgentConfig(algo="combo", precision="bf16"), obs_dim, act_dim, cql_weight=1.0,
-                       real_ratio=0.5, device=device)
-    cql = CQL(AgentConfig(algo="cql"), obs_dim, act_dim, cql_weight=5.0, device=device)
-    td3bc = TD3BC(AgentConfig(algo="td3bc"), obs_dim, act_dim, device)
-    iql = IQL(AgentConfig(algo="iql"), obs_dim, act_dim, device)
+                       real_ratio=0.5, device=device, seeds=seeds)
+    cql = CQL(AgentConfig(algo="cql"), obs_dim, act_dim, cql_weight=5.0, device=device, seeds=seeds)
+    td3bc = TD3BC(AgentConfig(algo="td3bc"), obs_dim, act_dim, device, seeds=seeds)
+    iql = IQL(AgentConfig(algo="iql"), obs_dim, act_dim, device, seeds=seeds)
     steps = iter(range(1, 1 << 62))
 
     def td3bc_update():
@@ -99,20 +103,23 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
 REFERENCE = {"sac_steps_per_s": 95.0, "dynamics_steps_per_s": 62.0, "model_rows_per_s": 18_000.0}
 
 
-def estimate_seconds(spec: RunSpec) -> float:
-    """Gradient steps at the measured update rate of the run's algorithm (RAMBO: SAC's, plus its
-    adversarial model steps at the dynamics rate) plus the model rows of every refill (rates of
-    the run's precisions). A model-free baseline: its gradient steps only (its own rate, fp32)."""
+def estimate_seconds(spec: RunSpec, population: int = 1, device: str = "cpu") -> float:
+    """The run's share of a population of ``population`` seeds trained together on ``device``:
+    gradient steps at the measured population update rate of the run's algorithm, divided by the
+    population (RAMBO: SAC's, plus its adversarial model steps at the dynamics rate), plus the model
+    rows of every refill (every slot of every step: rollouts compute all B x h rows, so early
+    terminations save nothing) at the rates of the run's precisions. A model-free baseline: its
+    gradient steps only (its own rate, fp32)."""
     from ocean_bench.config import MODEL_FREE
     from ocean_bench.train import resolved_settings
 
-    rates = measured_rates()
+    rates = measured_rates(device, population=population)
     if spec.agent.algo in MODEL_FREE:
-        return spec.total_steps / rates[f"{spec.agent.algo}_steps_per_s"]
+        return spec.total_steps / rates[f"{spec.agent.algo}_steps_per_s"] / population
     settings = resolved_settings(spec)
     bf16 = "_bf16" if spec.agent.precision == "bf16" else ""
     step_rate = rates[f"combo{bf16}_steps_per_s" if spec.agent.algo == "combo" else f"sac{bf16}_steps_per_s"]
-    seconds = spec.total_steps / step_rate
+    seconds = spec.total_steps / step_rate / population
     if spec.agent.algo == "rambo":
         dyn_rate = rates["dynamics_bf16_steps_per_s" if spec.dynamics.precision == "bf16" else "dynamics_steps_per_s"]
         seconds += spec.total_steps / spec.agent.adv_update_freq * spec.agent.adv_steps / dyn_rate

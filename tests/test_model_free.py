@@ -451,7 +451,7 @@ def test_cost_estimate_and_dry_run_show_the_baselines_separately(monkeypatch):
              "combo_bf16_steps_per_s": 20.0, "dynamics_steps_per_s": 50.0, "dynamics_bf16_steps_per_s": 100.0,
              "model_rows_per_s": 1e5, "model_rows_bf16_per_s": 4e5, "cql_steps_per_s": 4.0,
              "td3bc_steps_per_s": 100.0, "iql_steps_per_s": 50.0}
-    monkeypatch.setattr(estimate, "measured_rates", lambda: rates)
+    monkeypatch.setattr(estimate, "measured_rates", lambda *a, **k: rates)
     for algo, rate in (("cql", 4.0), ("td3bc", 100.0), ("iql", 50.0)):
         spec = RunSpec(agent=AgentConfig(algo=algo), total_steps=10_000)
         assert estimate.estimate_seconds(spec) == pytest.approx(10_000 / rate)

@@ -158,7 +158,7 @@ def test_cost_estimate_uses_the_rates_of_the_runs_precisions(monkeypatch):
     rates = {"sac_steps_per_s": 100.0, "sac_bf16_steps_per_s": 200.0, "combo_steps_per_s": 10.0,
              "combo_bf16_steps_per_s": 20.0, "dynamics_steps_per_s": 50.0, "dynamics_bf16_steps_per_s": 100.0,
              "model_rows_per_s": 1e5, "model_rows_bf16_per_s": 4e5}
-    monkeypatch.setattr(estimate, "measured_rates", lambda: rates)
+    monkeypatch.setattr(estimate, "measured_rates", lambda *a, **k: rates)
     spec = RunSpec(total_steps=10_000)
     settings = resolved_settings(spec)
     rows = 10_000 / settings["rollout_freq"] * spec.agent.rollout_batch_size * settings["rollout_length"]
@@ -170,6 +170,9 @@ def test_cost_estimate_uses_the_rates_of_the_runs_precisions(monkeypatch):
     rows_c = 10_000 / resolved_settings(combo)["rollout_freq"] * spec.agent.rollout_batch_size \
         * resolved_settings(combo)["rollout_length"]
     assert estimate.estimate_seconds(combo) == pytest.approx(10_000 / 20 + rows_c / 1e5)
+    # in a population of 4 at (here) the same population rate, a run's share of the updates is a
+    # quarter; its rollout rows cost the same per row
+    assert estimate.estimate_seconds(spec, population=4) == pytest.approx(10_000 / 100 / 4 + rows / 1e5)
 
 
 def test_rate_is_the_median_of_its_windows(monkeypatch):

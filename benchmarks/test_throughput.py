@@ -10,6 +10,7 @@ from ocean_bench.config import AgentConfig, DynamicsConfig, RolloutConfig
 from ocean_bench.dynamics.ensemble import DynamicsModel, EnsembleDynamics
 from ocean_bench.dynamics.train import make_optimizer, train_step
 from ocean_bench.envs import termination_fn
+from ocean_bench.rng import SeedGenerators
 from ocean_bench.rollout import make_rollout
 
 OBS, ACT, B = 17, 6, 256
@@ -54,15 +55,22 @@ def test_model_step_with_uncertainty(benchmark, num_elites, precision):
     """One model step (sample + max aleatoric) on 50,000 states; forwards the elites only."""
     model = _model(num_elites, precision)
     obs, act = torch.randn(N_STATES, OBS), torch.rand(N_STATES, ACT) * 2 - 1
-    member = model.random_members(N_STATES)
-    benchmark.pedantic(model.step, args=(obs, act, member, ("max_aleatoric",)), rounds=5, iterations=1,
+    rng = SeedGenerators([0])
+    member, noise = model.random_members(rng, N_STATES)[0], rng.randn(N_STATES, OBS + 1)[0]
+    benchmark.pedantic(model.step, args=(obs, act, member, ("max_aleatoric",), noise), rounds=5, iterations=1,
                        warmup_rounds=1)
     benchmark.extra_info["transitions_per_s"] = N_STATES / benchmark.stats["mean"]
 
 
 def _policy():
+    """SAC's actor as a P = 1 rollout policy: obs (1, N, OBS), rng -> (1, N, ACT) x 2."""
     torch.manual_seed(1)
-    return SAC(AgentConfig(), OBS, ACT).rollout_policy
+    act = SAC(AgentConfig(), OBS, ACT).rollout_policy
+
+    def policy(obs, rng):
+        sample, mean = act(obs[0], rng.gens[0])
+        return sample.unsqueeze(0), mean.unsqueeze(0)
+    return policy
 
 
 @pytest.mark.parametrize("strategy,precision", [("mbpo", "fp32"), ("ocean", "fp32"), ("ocean", "bf16")])
@@ -71,8 +79,8 @@ def test_rollout_one_step(benchmark, strategy, precision):
     model, policy = _model(5, precision), _policy()
     strat = make_rollout(RolloutConfig(strategy=strategy, n=10), rollout_length=1)
     strat.u_max = 1e9
-    obs = torch.randn(N_STATES, OBS)
-    gen = torch.Generator().manual_seed(0)
-    benchmark.pedantic(strat.rollout, args=(obs, policy, model, gen), rounds=3, iterations=1, warmup_rounds=1)
+    obs = torch.randn(1, N_STATES, OBS)
+    benchmark.pedantic(strat.rollout, args=(obs, policy, model, SeedGenerators([0])), rounds=3, iterations=1,
+                       warmup_rounds=1)
     benchmark.extra_info["stored_transitions_per_s"] = N_STATES / benchmark.stats["mean"]
     benchmark.extra_info["model_rows_per_s"] = N_STATES * (11 if strategy == "ocean" else 1) / benchmark.stats["mean"]

@@ -11,6 +11,7 @@ from functools import cache
 import torch
 
 from ocean_bench.config import RunSpec
+from ocean_bench.rng import SeedGenerators
 
 
 def _rate(fn: Callable[[], object], seconds: float, device: str, windows: int = 5) -> float:
@@ -77,7 +78,8 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
     model_bf16 = DynamicsModel(ens, termination_fn("walker2d"), precision="bf16")
     rows = 20_000
     obs, act = torch.randn(rows, obs_dim, device=device), torch.rand(rows, act_dim, device=device)
-    member = model.random_members(rows)
+    rng = SeedGenerators([0], device)
+    member, noise = model.random_members(rng, rows)[0], rng.randn(rows, obs_dim + 1)[0]
     return {
         "sac_steps_per_s": _rate(lambda: sac.update(batch), seconds, device),
         "sac_bf16_steps_per_s": _rate(lambda: sac_bf16.update(batch), seconds, device),
@@ -88,8 +90,9 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
         "iql_steps_per_s": _rate(lambda: iql.update(batch), seconds, device),
         "dynamics_steps_per_s": _rate(lambda: train_step(ens, opt, x, y), seconds, device),
         "dynamics_bf16_steps_per_s": _rate(lambda: train_step(ens_bf16, opt_bf16, x, y), seconds, device),
-        "model_rows_per_s": rows * _rate(lambda: model.step(obs, act, member, ("max_aleatoric",)), seconds, device),
-        "model_rows_bf16_per_s": rows * _rate(lambda: model_bf16.step(obs, act, member, ("max_aleatoric",)),
+        "model_rows_per_s": rows * _rate(lambda: model.step(obs, act, member, ("max_aleatoric",), noise), seconds,
+                                         device),
+        "model_rows_bf16_per_s": rows * _rate(lambda: model_bf16.step(obs, act, member, ("max_aleatoric",), noise),
                                               seconds, device),
     }
 

@@ -80,7 +80,7 @@ def test_model_step_uses_the_requested_member():
     model = DynamicsModel(ens, termination_fn("hopper"), chunk_size=4)
     obs, act = torch.randn(9, 11), torch.rand(9, 3)
     member = torch.tensor([0, 1, 1, 0, 0, 1, 0, 1, 1])
-    st = model.step(obs, act, member, ("max_aleatoric", "max_pairwise_diff"))
+    st = model.step(obs, act, member, ("max_aleatoric", "max_pairwise_diff"), torch.randn(9, 12))
     mean, _ = ens(torch.cat([obs, act], 1))
     want = mean[ens.elites[member], torch.arange(9)]
     torch.testing.assert_close(st.next_obs, obs + want[:, :-1], atol=1e-4, rtol=0)
@@ -96,9 +96,10 @@ def test_bf16_model_step_is_close_to_fp32_and_deterministic():
     member = torch.randint(SMALL.num_elites, (300,))
     fp32 = DynamicsModel(ens, termination_fn("hopper"))
     bf16 = DynamicsModel(ens, termination_fn("hopper"), precision="bf16")
-    a = fp32.step(obs, act, member, ("max_aleatoric",), torch.Generator().manual_seed(1))
-    b = bf16.step(obs, act, member, ("max_aleatoric",), torch.Generator().manual_seed(1))
-    c = bf16.step(obs, act, member, ("max_aleatoric",), torch.Generator().manual_seed(1))
+    noise = torch.randn(300, 12, generator=torch.Generator().manual_seed(1))
+    a = fp32.step(obs, act, member, ("max_aleatoric",), noise)
+    b = bf16.step(obs, act, member, ("max_aleatoric",), noise)
+    c = bf16.step(obs, act, member, ("max_aleatoric",), noise)
     assert b.next_obs.dtype == torch.float32
     torch.testing.assert_close(b.next_obs, a.next_obs, atol=0.1, rtol=0.05)
     torch.testing.assert_close(b.uncertainty["max_aleatoric"], a.uncertainty["max_aleatoric"], atol=0.0, rtol=0.05)
@@ -155,3 +156,20 @@ def test_dynamics_precision_is_validated_and_fp32_keeps_old_hashes():
     bf16 = dataclasses.replace(spec, dynamics=DynamicsConfig(precision="bf16"))
     assert bf16.config_hash != spec.config_hash
     assert dynamics_cache_key("f", bf16.dynamics, 0) != dynamics_cache_key("f", spec.dynamics, 0)
+
+
+def test_model_step_samples_with_the_given_noise_row_by_row():
+    """[s' - s, r] = mu + sigma * noise of the row's elite; a row's numbers do not depend on its chunk."""
+    torch.manual_seed(0)
+    ens = EnsembleDynamics(11, 3, SMALL)
+    obs, act = torch.randn(37, 11), torch.rand(37, 3) * 2 - 1
+    member, noise = torch.randint(SMALL.num_elites, (37,)), torch.randn(37, 12)
+    st = DynamicsModel(ens, termination_fn("hopper"), chunk_size=5).step(obs, act, member, ("max_aleatoric",), noise)
+    mean, logvar = ens(torch.cat([obs, act], 1))
+    k, rows = ens.elites[member], torch.arange(37)
+    want = mean[k, rows] + (0.5 * logvar[k, rows]).exp() * noise
+    torch.testing.assert_close(st.next_obs, obs + want[:, :-1])
+    torch.testing.assert_close(st.rewards, want[:, -1])
+    whole = DynamicsModel(ens, termination_fn("hopper")).step(obs, act, member, ("max_aleatoric",), noise)
+    assert torch.equal(whole.next_obs, st.next_obs)
+    assert torch.equal(whole.uncertainty["max_aleatoric"], st.uncertainty["max_aleatoric"])

@@ -17,6 +17,7 @@ from ocean_bench.dynamics.ensemble import DynamicsModel, EnsembleDynamics
 from ocean_bench.dynamics.train import dynamics_cache_key, member_indices
 from ocean_bench.envs import termination_fn
 from ocean_bench.profiles import apply_profile
+from ocean_bench.rng import SeedGenerators
 from ocean_bench.rollout import make_rollout
 from ocean_bench.train import in_tail, resolved_settings
 
@@ -163,8 +164,9 @@ def test_pairwise_diff_and_ensemble_std_over_next_state_dims_of_the_scope():
 def test_samples_come_from_the_elites_whatever_the_scope():
     model = _closed_form_model("all")
     obs, act = torch.zeros(600, OBS), torch.zeros(600, ACT)
-    member = model.random_members(600, torch.Generator().manual_seed(0))
-    st = model.step(obs, act, member, ("max_aleatoric",), torch.Generator().manual_seed(1))
+    rng = SeedGenerators([0])
+    member = model.random_members(rng, 600)[0]
+    st = model.step(obs, act, member, ("max_aleatoric",), rng.randn(600, OBS + 1)[0])
     # member i's mean next-state delta is i: the sampled next states sit near the elites' 0, 2, 4
     nearest = st.next_obs.mean(dim=1).round()
     assert set(nearest.unique().tolist()) <= {0.0, 2.0, 4.0}
@@ -233,9 +235,9 @@ def test_rambo_bc_shrinks_the_policy_std_as_offlinerl_kits():
 
 # -- 7. one noise centre for OCEAN and the noise ablation --------------------------------------------
 def _fixed_policy(sample_value: float, mean_value: float):
-    def policy(obs, generator=None):
-        B = len(obs)
-        return torch.full((B, ACT), sample_value), torch.full((B, ACT), mean_value)
+    def policy(obs, rng=None):
+        P, N, _ = obs.shape
+        return torch.full((P, N, ACT), sample_value), torch.full((P, N, ACT), mean_value)
     return policy
 
 
@@ -247,7 +249,8 @@ def test_exploration_noise_is_centred_where_the_config_says(strategy, centre, ex
     assert RolloutConfig(strategy=strategy).noise_centre == "sample"  # the default
     roll = make_rollout(cfg, rollout_length=1)
     roll.u_max = 1e9
-    r = roll.step(torch.zeros(50, OBS), _fixed_policy(-0.6, 0.6), model, torch.Generator().manual_seed(0))
+    r = roll.step(torch.zeros(1, 50, OBS), torch.ones(1, 50, dtype=torch.bool), _fixed_policy(-0.6, 0.6), model,
+                  SeedGenerators([0]))
     if strategy == "ocean":
         assert bool(r.explored.all())
     assert torch.allclose(r.actions, torch.full_like(r.actions, expected), atol=1e-3)
@@ -259,13 +262,14 @@ def test_ocean_sample_centre_draws_a_fresh_policy_sample_per_exploration_action(
     roll = OceanRollout(RolloutConfig(strategy="ocean", n=4), 1)
     calls = []
 
-    def policy(obs, generator=None):
-        calls.append(len(obs))
-        return torch.randn(len(obs), ACT, generator=generator), torch.zeros(len(obs), ACT)
+    def policy(obs, rng):
+        P, N, _ = obs.shape
+        calls.append(N)
+        return rng.randn(N, ACT), torch.zeros(P, N, ACT)
 
-    centres = roll.noise_centres(torch.zeros(3, OBS), policy, torch.Generator().manual_seed(0), 4,
-                                 torch.zeros(3, ACT), torch.zeros(3, ACT))
-    assert centres.shape == (3, 4, ACT) and calls == [12]
+    centres = roll.noise_centres(torch.zeros(1, 3, OBS), policy, SeedGenerators([0]), 4,
+                                 torch.zeros(1, 3, ACT), torch.zeros(1, 3, ACT))
+    assert centres.shape == (1, 3, 4, ACT) and calls == [12]
     assert len(centres.reshape(12, ACT).unique(dim=0)) == 12
 
 
@@ -280,13 +284,13 @@ def test_stored_penalty_u_belongs_to_the_stored_row(strategy):
     roll.u_max = 1e9
     obs = torch.randn(40, OBS)
 
-    def policy(o, generator=None):
-        return torch.tanh(torch.randn(len(o), ACT, generator=generator)), torch.tanh(o[:, :ACT])
+    def policy(o, rng):
+        return torch.tanh(rng.randn(o.shape[1], ACT)), torch.tanh(o[..., :ACT])
 
-    r = roll.step(obs, policy, model, torch.Generator().manual_seed(0))
+    r = roll.step(obs[None], torch.ones(1, 40, dtype=torch.bool), policy, model, SeedGenerators([0]))
     if strategy == "ocean":
         assert 0 < int(r.explored.sum()) < 40
-    assert torch.allclose(r.penalty_u, model.uncertainty(obs, r.actions, "max_aleatoric"), rtol=1e-5)
+    assert torch.allclose(r.penalty_u[0], model.uncertainty(obs, r.actions[0], "max_aleatoric"), rtol=1e-5)
 
 
 # -- 8. Tables 3-4: the last 10 evaluations, every 1000 steps ----------------------------------------

@@ -17,6 +17,7 @@ from ocean_bench.config import DynamicsConfig, resolve_dynamics
 from ocean_bench.dynamics.uncertainty import estimate, get_estimator
 from ocean_bench.envs import TerminationFn
 from ocean_bench.nn import EnsembleMLP
+from ocean_bench.rng import SeedGenerators
 
 
 class EnsembleDynamics(nn.Module):
@@ -128,10 +129,9 @@ class DynamicsModel:
     def num_elites(self) -> int:
         return len(self.ensemble.elites)
 
-    def random_members(self, batch: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """(batch,) indices into the elites, uniform."""
-        dev = self.ensemble.elites.device
-        return torch.randint(self.num_elites, (batch,), generator=generator, device=dev)
+    def random_members(self, rng: SeedGenerators, n: int) -> torch.Tensor:
+        """(P, n) indices into the elites, uniform; row p from seed p's generator."""
+        return rng.randint(self.num_elites, n)
 
     @torch.no_grad()
     def uncertainty(self, obs: torch.Tensor, act: torch.Tensor, estimator: str) -> torch.Tensor:
@@ -145,21 +145,22 @@ class DynamicsModel:
 
     @torch.no_grad()
     def step(self, obs: torch.Tensor, act: torch.Tensor, member: torch.Tensor, estimators: tuple[str, ...],
-             generator: torch.Generator | None = None) -> ModelStep:
+             noise: torch.Tensor) -> ModelStep:
         """Sample s', r from elite ``member[b]`` for every row b, and compute the estimators.
 
-        obs (B, obs_dim), act (B, act_dim), member (B,) long in [0, num_elites)."""
+        obs (N, obs_dim), act (N, act_dim), member (N,) long in [0, num_elites), noise (N, obs_dim + 1)
+        standard normals: [s' - s, r] = mu + sigma * noise of that elite. A population's rows come
+        flattened (P * rows), so they share one forward (in chunks); each row's numbers are its own."""
         for name in estimators:
             get_estimator(name)
         nxt, rew, unc = [], [], {name: [] for name in estimators}
         for s in range(0, len(obs), self.chunk_size):
-            o, a, m = obs[s:s + self.chunk_size], act[s:s + self.chunk_size], member[s:s + self.chunk_size]
+            c = slice(s, s + self.chunk_size)
+            o, a, m, z = obs[c], act[c], member[c], noise[c]
             mean, std = self._forward(torch.cat([o, a], dim=-1))
             rows = torch.arange(len(o), device=o.device)
             k = self._rows_of(m)
-            mu, sd = mean[k, rows], std[k, rows]
-            noise = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
-            sample = mu + sd * noise
+            sample = mean[k, rows] + std[k, rows] * z
             nxt.append(o + sample[:, :-1])
             rew.append(sample[:, -1])
             for name in estimators:

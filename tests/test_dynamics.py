@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import torch
 
 from ocean_bench.config import DynamicsConfig
@@ -158,12 +159,17 @@ def test_dynamics_precision_is_validated_and_fp32_keeps_old_hashes():
     assert dynamics_cache_key("f", bf16.dynamics, 0) != dynamics_cache_key("f", spec.dynamics, 0)
 
 
-def test_model_step_samples_with_the_given_noise_row_by_row():
-    """[s' - s, r] = mu + sigma * noise of the row's elite; a row's numbers do not depend on its chunk."""
+ODD = DynamicsConfig(num_members=5, num_elites=3, hidden=(24, 20), weight_decay=(0.0, 0.0, 0.0))  # blocks with a tail
+
+
+@pytest.mark.parametrize("cfg", [SMALL, ODD])
+def test_model_step_samples_with_the_given_noise_row_by_row(cfg):
+    """[s' - s, r] = mu + sigma * noise of the row's elite; a row's numbers do not depend on its chunk
+    (what lets a seed roll the same in any population)."""
     torch.manual_seed(0)
-    ens = EnsembleDynamics(11, 3, SMALL)
+    ens = EnsembleDynamics(11, 3, cfg)
     obs, act = torch.randn(37, 11), torch.rand(37, 3) * 2 - 1
-    member, noise = torch.randint(SMALL.num_elites, (37,)), torch.randn(37, 12)
+    member, noise = torch.randint(cfg.num_elites, (37,)), torch.randn(37, 12)
     st = DynamicsModel(ens, termination_fn("hopper"), chunk_size=5).step(obs, act, member, ("max_aleatoric",), noise)
     mean, logvar = ens(torch.cat([obs, act], 1))
     k, rows = ens.elites[member], torch.arange(37)

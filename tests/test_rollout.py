@@ -337,6 +337,7 @@ def _real_setup(strategy, kw):
                                                             weight_decay=(0.0, 0.0, 0.0)))
     with torch.no_grad():
         ens.max_logvar.fill_(-4.0)  # some trajectories reach a terminal state, not all at once
+    ens.elites.copy_(torch.tensor([2, 3, 4]))  # the last member: its rows end the forward's blocks
     model = DynamicsModel(ens, termination_fn("hopper"), chunk_size=100)  # chunks straddle seeds
     W = 0.5 * torch.randn(obs_dim, act_dim)
 

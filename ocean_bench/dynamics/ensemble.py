@@ -79,6 +79,10 @@ class EnsembleDynamics(nn.Module):
         return mean, logvar
 
 
+#: rows per CPU thread the model's forward is padded to (a multiple of every SIMD loop's block)
+ROW_BLOCK = 64
+
+
 @dataclass
 class ModelStep:
     """One batched model step. Shapes: next_obs (B, obs_dim), rewards/terminals (B,),
@@ -109,11 +113,21 @@ class DynamicsModel:
 
     def _forward(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """mean, std (E, B, obs_dim + 1) in fp32 of the scope's members (all, or the elites); the
-        matmuls in bf16 when asked."""
+        matmuls in bf16 when asked.
+
+        The rows are padded to a multiple of ``ROW_BLOCK`` per CPU thread: torch's CPU elementwise
+        kernels (silu, softplus) compute a block's last elements with scalar code, an ulp apart from
+        the vector code, and a thread's block ends where the row count says; with whole blocks every
+        row takes the vector code, so a row's numbers do not depend on where it sits in the batch
+        (a seed's rows are the same in any population)."""
         members = None if self.uncertainty_scope == "all" else self.ensemble.elites
+        n = len(inputs)
+        pad = -n % (ROW_BLOCK * torch.get_num_threads())
+        if pad:
+            inputs = torch.cat([inputs, inputs.new_zeros(pad, inputs.shape[1])])
         with torch.autocast(inputs.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
             mean, logvar = self.ensemble(inputs, members)
-        return mean.float(), (0.5 * logvar.float()).exp()
+        return mean[:, :n].float(), (0.5 * logvar[:, :n].float()).exp()
 
     def _estimate(self, name: str, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
         """u in the model's target units (normalised ones when the ensemble scales its targets)."""

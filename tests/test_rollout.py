@@ -374,3 +374,30 @@ def test_seed_in_a_population_rolls_as_it_would_alone(strategy, kw):
     assert valid[0] > 0.9 and 0.1 < valid[-1] < 0.5, valid
     assert pop["terminals"][pop["valid"]].sum() > 0
     assert (pop_stats["frac_truncated"].sum() > 0) == strat.needs_u_max
+
+
+@pytest.mark.parametrize("strategy, kw", [("mbpo", {}), ("noise", {}), ("truncation", {}),
+                                          ("ocean", {"n": 3, "selection": "random"}),
+                                          ("ocean", {"n": 3, "u_T": 0.1, "selection": "median"})])
+def test_a_rollout_reads_no_tensor_value_on_the_host(strategy, kw, monkeypatch):
+    """No .item() / float() / int() / tolist() / .cpu() / numpy() / `if tensor` and no boolean-mask
+    indexing (a data-dependent shape) anywhere in a rollout: on a GPU each would be a host sync."""
+    strat, model, policy_fn, start = _real_setup(strategy, kw)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("host read of a tensor value inside a rollout")
+
+    getitem = torch.Tensor.__getitem__
+
+    def no_mask_getitem(self, idx):
+        for i in idx if isinstance(idx, tuple) else (idx,):
+            if isinstance(i, torch.Tensor) and i.dtype == torch.bool:
+                refuse()
+        return getitem(self, idx)
+
+    for name in ("item", "tolist", "cpu", "numpy", "__bool__", "__float__", "__int__", "__index__", "nonzero"):
+        monkeypatch.setattr(torch.Tensor, name, refuse)
+    monkeypatch.setattr(torch.Tensor, "__getitem__", no_mask_getitem)
+    trans, stats = strat.rollout(start, policy_fn, model, SeedGenerators(list(range(8))))
+    monkeypatch.undo()
+    assert trans["valid"].shape == (8, 4 * 30) and stats["transitions"].shape == (8,)

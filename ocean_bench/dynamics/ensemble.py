@@ -17,6 +17,7 @@ from ocean_bench.config import DynamicsConfig, resolve_dynamics
 from ocean_bench.dynamics.uncertainty import estimate, get_estimator
 from ocean_bench.envs import TerminationFn
 from ocean_bench.nn import EnsembleMLP
+from ocean_bench.rng import SeedGenerators
 
 
 class EnsembleDynamics(nn.Module):
@@ -78,6 +79,10 @@ class EnsembleDynamics(nn.Module):
         return mean, logvar
 
 
+#: rows per CPU thread the model's forward is padded to (a multiple of every SIMD loop's block)
+ROW_BLOCK = 64
+
+
 @dataclass
 class ModelStep:
     """One batched model step. Shapes: next_obs (B, obs_dim), rewards/terminals (B,),
@@ -108,11 +113,21 @@ class DynamicsModel:
 
     def _forward(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """mean, std (E, B, obs_dim + 1) in fp32 of the scope's members (all, or the elites); the
-        matmuls in bf16 when asked."""
+        matmuls in bf16 when asked.
+
+        The rows are padded to a multiple of ``ROW_BLOCK`` per CPU thread: torch's CPU elementwise
+        kernels (silu, softplus) compute a block's last elements with scalar code, an ulp apart from
+        the vector code, and a thread's block ends where the row count says; with whole blocks every
+        row takes the vector code, so a row's numbers do not depend on where it sits in the batch
+        (a seed's rows are the same in any population)."""
         members = None if self.uncertainty_scope == "all" else self.ensemble.elites
+        n = len(inputs)
+        pad = -n % (ROW_BLOCK * torch.get_num_threads())
+        if pad:
+            inputs = torch.cat([inputs, inputs.new_zeros(pad, inputs.shape[1])])
         with torch.autocast(inputs.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
             mean, logvar = self.ensemble(inputs, members)
-        return mean.float(), (0.5 * logvar.float()).exp()
+        return mean[:, :n].float(), (0.5 * logvar[:, :n].float()).exp()
 
     def _estimate(self, name: str, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
         """u in the model's target units (normalised ones when the ensemble scales its targets)."""
@@ -128,10 +143,9 @@ class DynamicsModel:
     def num_elites(self) -> int:
         return len(self.ensemble.elites)
 
-    def random_members(self, batch: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """(batch,) indices into the elites, uniform."""
-        dev = self.ensemble.elites.device
-        return torch.randint(self.num_elites, (batch,), generator=generator, device=dev)
+    def random_members(self, rng: SeedGenerators, n: int) -> torch.Tensor:
+        """(P, n) indices into the elites, uniform; row p from seed p's generator."""
+        return rng.randint(self.num_elites, n)
 
     @torch.no_grad()
     def uncertainty(self, obs: torch.Tensor, act: torch.Tensor, estimator: str) -> torch.Tensor:
@@ -145,21 +159,22 @@ class DynamicsModel:
 
     @torch.no_grad()
     def step(self, obs: torch.Tensor, act: torch.Tensor, member: torch.Tensor, estimators: tuple[str, ...],
-             generator: torch.Generator | None = None) -> ModelStep:
+             noise: torch.Tensor) -> ModelStep:
         """Sample s', r from elite ``member[b]`` for every row b, and compute the estimators.
 
-        obs (B, obs_dim), act (B, act_dim), member (B,) long in [0, num_elites)."""
+        obs (N, obs_dim), act (N, act_dim), member (N,) long in [0, num_elites), noise (N, obs_dim + 1)
+        standard normals: [s' - s, r] = mu + sigma * noise of that elite. A population's rows come
+        flattened (P * rows), so they share one forward (in chunks); each row's numbers are its own."""
         for name in estimators:
             get_estimator(name)
         nxt, rew, unc = [], [], {name: [] for name in estimators}
         for s in range(0, len(obs), self.chunk_size):
-            o, a, m = obs[s:s + self.chunk_size], act[s:s + self.chunk_size], member[s:s + self.chunk_size]
+            c = slice(s, s + self.chunk_size)
+            o, a, m, z = obs[c], act[c], member[c], noise[c]
             mean, std = self._forward(torch.cat([o, a], dim=-1))
             rows = torch.arange(len(o), device=o.device)
             k = self._rows_of(m)
-            mu, sd = mean[k, rows], std[k, rows]
-            noise = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
-            sample = mu + sd * noise
+            sample = mean[k, rows] + std[k, rows] * z
             nxt.append(o + sample[:, :-1])
             rew.append(sample[:, -1])
             for name in estimators:

@@ -152,12 +152,16 @@ def run_suite(
                                            "Use 1 on a machine other jobs share: OpenMP threads that wait on a "
                                            "busy core can make a step 50x slower."),
     backend: str = typer.Option("local", help="local | ray."),
+    population: str = typer.Option(None, help="Seeds per population (one cell's seeds trained together in one "
+                                              "process): K >= 1; 1 trains each run alone. Default: all of a "
+                                              "cell's seeds, capped so memory fits."),
     address: str = typer.Option(None, help="Ray cluster address ('auto', host:port); none: a local instance."),
     results: Path = typer.Option(Path("results"), help="Results root (shared by all nodes for --backend ray)."),
 ) -> None:
     """Run every run of a suite that is not done yet (finished runs are skipped, interrupted ones resume,
-    damaged ones are moved to <results>/<suite>/_damaged/ and trained again)."""
-    from ocean_bench.schedule import run_state
+    damaged ones are moved to <results>/<suite>/_damaged/ and trained again), the seeds of each cell
+    grouped into populations."""
+    from ocean_bench.schedule import group_populations, run_state
     from ocean_bench.store import check_writable, move_aside
 
     try:
@@ -168,12 +172,13 @@ def run_suite(
             raise OceanBenchError(f"--workers must be >= 1, got {workers}")
         if threads is not None and threads < 1:
             raise OceanBenchError(f"--threads must be >= 1, got {threads}")
+        k = _population_size(population)
     except OceanBenchError as exc:
         _fail(exc)
     if not specs:
         _fail(OceanBenchError(f"suite {s.name}: no run matches --only {' '.join(only or [])}"))
     if dry_run:
-        _print_matrix(s, specs)
+        _print_matrix(s, specs, group_populations(specs, k))
         return
     states = {sp.run_id: run_state(results, sp) for sp in specs}
     try:
@@ -187,11 +192,13 @@ def run_suite(
     except OSError as exc:
         _fail(OceanBenchError(f"cannot move a damaged run aside in {results} ({exc.strerror}: {exc.filename})"))
     todo = [sp for sp in specs if states[sp.run_id].state != "done"]
+    pops = group_populations(todo, k)
     console.print(f"suite [bold]{escape(s.name)}[/] ({s.profile} profile): {len(specs)} runs, "
-                  f"{len(specs) - len(todo)} already done, {len(todo)} to run on {backend}")
+                  f"{len(specs) - len(todo)} already done, {len(todo)} to run on {backend}"
+                  + (f" in {_populations_line(pops)}" if todo else ""))
     if not todo:
         return
-    outcome = _run_with_progress(todo, results, backend, workers, address, threads)
+    outcome = _run_with_progress(pops, results, backend, workers, address, threads)
     failed = [rid for rid, st in outcome.items() if st == "failed"]
     skipped = [rid for rid, st in outcome.items() if st == "skipped"]
     console.print(escape(f"suite {s.name}: {len(outcome) - len(failed) - len(skipped)} finished, {len(failed)} failed"
@@ -201,11 +208,39 @@ def run_suite(
         raise typer.Exit(1)
 
 
-def _run_with_progress(todo, results: Path, backend: str, workers: int, address: str | None,
+def _population_size(value: str | None) -> int | None:
+    """``--population``: None (all of a cell's seeds) or an integer K >= 1."""
+    if value is None:
+        return None
+    try:
+        k = int(value)
+    except ValueError:
+        k = 0
+    if k < 1:
+        raise OceanBenchError(f"--population must be an integer >= 1 (seeds per population), got {value!r}")
+    return k
+
+
+def _populations_line(pops: list[list]) -> str:
+    """"4 populations (2 of P = 3, 2 of P = 2)": how many populations of each size P, largest first."""
+    sizes = sorted({len(p) for p in pops}, reverse=True)
+    counts = ", ".join(f"{sum(len(p) == n for p in pops)} of P = {n}" for n in sizes)
+    return f"{len(pops)} population{'s' * (len(pops) != 1)} ({counts})"
+
+
+def _sizes(sizes: list[int]) -> str:
+    """A cell's population sizes, largest first, each with its count: [3, 3, 2] -> "3 ×2, 2"."""
+    return ", ".join(f"{n} ×{sizes.count(n)}" if sizes.count(n) > 1 else str(n)
+                     for n in sorted(set(sizes), reverse=True))
+
+
+def _run_with_progress(pops, results: Path, backend: str, workers: int, address: str | None,
                        threads: int | None) -> dict:
     import time as _time
 
     from ocean_bench.schedule import read_progress
+
+    todo = [sp for pop in pops for sp in pop]
 
     tty = sys.stdout.isatty()
     columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -253,16 +288,18 @@ def _run_with_progress(todo, results: Path, backend: str, workers: int, address:
                 from ocean_bench.schedule.local import threads_per_worker
                 from ocean_bench.schedule.ray import run_ray
 
-                return run_ray(todo, results, address=address, cpus_per_run=threads or threads_per_worker(workers),
+                return run_ray(pops, results, address=address, cpus_per_run=threads or threads_per_worker(workers),
                                on_event=on_event, poll=poll)
             from ocean_bench.schedule.local import run_local
 
-            return run_local(todo, results, workers=workers, threads=threads, on_event=on_event, poll=poll)
+            return run_local(pops, results, workers=workers, threads=threads, on_event=on_event, poll=poll)
         except OceanBenchError as exc:
             _fail(exc)
 
 
-def _print_matrix(s, specs) -> None:
+def _print_matrix(s, specs, pops: list[list]) -> None:
+    """The matrix (a row per cell: its seeds and the sizes P of the populations they train in), the
+    population count and the estimated cost."""
     from rich.table import Table
 
     from ocean_bench.estimate import estimate_seconds
@@ -270,18 +307,20 @@ def _print_matrix(s, specs) -> None:
     cells: dict[tuple, list] = {}
     for sp in specs:
         cells.setdefault((sp.data.task, sp.agent.algo, sp.rollout_name, _cell_label(sp)), []).append(sp)
+    size = {sp.run_id: len(pop) for pop in pops for sp in pop}
+    first = {pop[0].run_id for pop in pops}
     table = Table(title=escape(f"{s.name}: {s.description} [{s.profile} profile]"))
-    for col in ("task", "algo", "rollout", "params", "seeds", "steps/run"):
+    for col in ("task", "algo", "rollout", "params", "seeds", "P", "steps/run"):
         table.add_column(col)
     for (task, algo, strat, label), group in cells.items():
         table.add_row(task, algo, strat, label, ",".join(str(g.seed) for g in group),
-                      f"{group[0].total_steps:,}")
+                      _sizes([size[g.run_id] for g in group if g.run_id in first]), f"{group[0].total_steps:,}")
     console.print(table)
     total_steps = sum(sp.total_steps for sp in specs)
     secs = sum(estimate_seconds(sp) for sp in specs)
-    console.print(f"{len(specs)} runs, {total_steps:,} gradient steps; estimated {secs / 3600:.1f} CPU-hours "
-                  f"on this machine (one run at a time; measured throughput, excluding data generation and "
-                  f"dynamics training)")
+    console.print(f"{len(specs)} runs in {_populations_line(pops)}, {total_steps:,} gradient steps; estimated "
+                  f"{secs / 3600:.1f} CPU-hours on this machine (one run at a time; measured throughput, "
+                  f"excluding data generation and dynamics training)")
     from ocean_bench.config import MODEL_FREE
 
     free = [sp for sp in specs if sp.agent.algo in MODEL_FREE]

@@ -44,12 +44,12 @@ BREAKS = {"mopo-penalty-sign": _flip_mopo_penalty, "no-exploration": _no_explora
           "no-penalty": _no_model_penalty, "none": lambda: None}
 
 
-def _run(spec, root: str, brk: str, threads: int) -> tuple[str, str, str | None]:
-    """The scheduler's own worker function, with the break applied first in this process."""
-    from ocean_bench.schedule import execute
+def _run(pop, root: str, brk: str, threads: int) -> list[tuple[str, str, str | None]]:
+    """The scheduler's own worker function (one population), with the break applied first in this process."""
+    from ocean_bench.schedule import execute_population
 
     BREAKS[brk]()
-    return execute(spec, root, threads)
+    return execute_population(pop, root, threads)
 
 
 def main() -> int:
@@ -63,16 +63,18 @@ def main() -> int:
 
     import multiprocessing as mp
 
+    from ocean_bench.schedule import group_populations
     from ocean_bench.schedule.local import threads_per_worker
     from ocean_bench.suites import load_suite, resolve_sources
 
     specs = resolve_sources(load_suite(args.suite).specs)
+    pops = group_populations(specs)  # as `run suite` groups them
     root = args.results or tempfile.mkdtemp(prefix=f"planted-{args.brk}-")
     threads = threads_per_worker(args.workers)
     print(f"break {args.brk!r}: {len(specs)} runs of suite {args.suite} -> {root}", flush=True)
     with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
-        for i, (run_id, status, err) in enumerate(pool.map(_run, specs, [root] * len(specs), [args.brk] * len(specs),
-                                                           [threads] * len(specs)), 1):
+        outcomes = pool.map(_run, pops, [root] * len(pops), [args.brk] * len(pops), [threads] * len(pops))
+        for i, (run_id, status, err) in enumerate((o for outcome in outcomes for o in outcome), 1):
             print(f"  [{i}/{len(specs)}] {run_id} {status}" + (f": {err}" if err else ""), flush=True)
             if status != "done":
                 sys.exit(f"error: run {run_id} failed, so regress would judge a missing run, not the break")

@@ -143,7 +143,7 @@ def graph() -> dict[str, set[str]]:
 def test_graph_sees_lazy_and_from_imports(graph):
     # function-level imports count; `from ocean_bench.data import load_dataset` is the package,
     # `from ocean_bench.report import stats` the submodule
-    assert "ocean_bench.train" in graph["ocean_bench.schedule"]  # lazy, inside execute()
+    assert "ocean_bench.train" in graph["ocean_bench.schedule"]  # lazy, inside execute_population()
     assert "ocean_bench.data" in graph["ocean_bench.train"]
     assert "ocean_bench.report.stats" in graph["ocean_bench.report.summary"]
 

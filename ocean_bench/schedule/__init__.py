@@ -1,17 +1,21 @@
-"""Running many RunSpecs: the state of each run in the store, and the local / Ray backends."""
+"""Running many RunSpecs: the state of each run in the store, their grouping into populations (one
+cell's seeds trained together in one process), and the local / Ray backends that run the populations."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
+import sys
 import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
+from ocean_bench import OceanBenchError
 from ocean_bench.config import RunSpec
-from ocean_bench.store import DamagedRun, read_manifest, read_run, run_path
+from ocean_bench.store import DamagedRun, read_manifest, read_run, run_path, write_manifest
 
 STATES = ("done", "running", "interrupted", "failed", "damaged", "missing")
 
@@ -108,29 +112,98 @@ def run_lock_path(root: Path, spec: RunSpec) -> Path:
     return Path(root) / spec.suite / "_locks" / spec.run_id
 
 
-def execute(spec: RunSpec, root: str, threads: int) -> tuple[str, str, str | None]:
-    """Run one spec in this process (a pool worker or a Ray task). Never raises: returns
-    (run_id, "done" | "failed" | "skipped", last error line or why it was skipped). The manifest keeps
-    the full error. The run is claimed with its lock first: a run another live process holds, or one
-    that is done by the time the lock is held, is skipped (so two suites on one folder train it once)."""
+def population_key(spec: RunSpec) -> str:
+    """What the seeds of one population share: the whole spec but its seed (suite, device and
+    checkpoint interval included), as canonical JSON. Specs with equal keys may train together."""
+    d = spec.to_dict()
+    d.pop("seed")
+    return json.dumps(d, sort_keys=True, default=str)
+
+
+def group_populations(specs: list[RunSpec], k: int | None = None) -> list[list[RunSpec]]:
+    """``specs`` grouped into populations: specs with the same :func:`population_key` (one cell's seeds),
+    seeds ascending, in chunks of at most ``min(k, max_population)`` (``k`` None: all of a cell's seeds,
+    capped by :func:`ocean_bench.train.max_population`). Cells in the order they first appear in ``specs``;
+    ``k = 1``: one spec per population, in the order of ``specs``."""
+    from ocean_bench.train import max_population
+
+    cells: dict[str, list[RunSpec]] = {}
+    for spec in specs:
+        cells.setdefault(population_key(spec), []).append(spec)
+    out: list[list[RunSpec]] = []
+    for members in cells.values():
+        members = sorted(members, key=lambda sp: sp.seed)
+        size = max(1, min(max_population(members[0]), k if k is not None else sys.maxsize))
+        out += [members[i:i + size] for i in range(0, len(members), size)]
+    return out
+
+
+def mark_failed(root: Path, spec: RunSpec, error: str) -> None:
+    """Say in ``spec``'s manifest that it failed with ``error`` (for a run whose own process could not:
+    its worker died, or a companion of its population raised before it was trained)."""
+    try:
+        man = read_manifest(root, spec.suite, spec.run_id) or {"run_id": spec.run_id}
+    except DamagedRun:
+        man = {"run_id": spec.run_id}
+    man.update(status="failed", error=error)
+    write_manifest(root, spec.suite, spec.run_id, man)
+
+
+def execute_population(specs: list[RunSpec], root: str, threads: int) -> list[tuple[str, str, str | None]]:
+    """Train one population (one cell's seeds, :func:`group_populations`) in this process (a pool worker
+    or a Ray task). Never raises: returns (run_id, "done" | "failed" | "skipped", last error line or why
+    it was skipped) per member, in the order of ``specs``.
+
+    Each member is claimed with its lock first: a member another live process holds, or one that is
+    done by the time its lock is held, is skipped (so two suites on one folder train it once); the
+    others train together (:func:`ocean_bench.train.run_population`), holding their locks until the
+    population ends, each writing its own progress file. When the population raises, every member that
+    is not done fails with its error line (a member whose manifest does not say so is marked failed)."""
     import torch
 
     from ocean_bench.locks import try_lock
-    from ocean_bench.train import run
+    from ocean_bench.train import run_population
 
     torch.set_num_threads(max(1, threads))
     root_path = Path(root)
-    try:
-        with try_lock(run_lock_path(root_path, spec)) as held:
-            if not held:
-                return spec.run_id, "skipped", "another process is training it"
-            if run_state(root_path, spec).state == "done":
-                return spec.run_id, "skipped", "another process has finished it"
-            try:
-                run(spec, root_path, ProgressWriter(progress_path(root_path, spec)))
-                return spec.run_id, "done", None
-            finally:
-                progress_path(root_path, spec).unlink(missing_ok=True)
-    except Exception as exc:  # one failed run must not stop the others
-        line = f"{type(exc).__name__}: {exc}".strip().splitlines()
-        return spec.run_id, "failed", (line[-1] if line else traceback.format_exc(limit=1))
+    out: dict[str, tuple[str, str, str | None]] = {}
+    members: list[RunSpec] = []
+    with contextlib.ExitStack() as locks:
+        try:
+            for spec in specs:
+                if not locks.enter_context(try_lock(run_lock_path(root_path, spec))):
+                    out[spec.run_id] = (spec.run_id, "skipped", "another process is training it")
+                elif run_state(root_path, spec).state == "done":
+                    out[spec.run_id] = (spec.run_id, "skipped", "another process has finished it")
+                else:
+                    members.append(spec)
+            if members:
+                writers = {sp.run_id: ProgressWriter(progress_path(root_path, sp)) for sp in members}
+                try:
+                    run_population(members, root_path, lambda sp, phase, done, total:
+                                   writers[sp.run_id](phase, done, total))
+                finally:
+                    for sp in members:
+                        progress_path(root_path, sp).unlink(missing_ok=True)
+        except Exception as exc:  # one failed population must not stop the others
+            line = f"{type(exc).__name__}: {exc}".strip().splitlines()
+            line = line[-1] if line else traceback.format_exc(limit=1)
+            claimed = {sp.run_id for sp in members}
+            for sp in specs:
+                if sp.run_id in out:
+                    continue
+                state = run_state(root_path, sp).state if sp.run_id in claimed else None
+                if state == "done":  # trained before the population failed
+                    out[sp.run_id] = (sp.run_id, "done", None)
+                    continue
+                err = line if state == "failed" else f"its population failed: {line}"
+                if sp.run_id in claimed and state != "failed":  # its lock is held here: nobody else writes it
+                    with contextlib.suppress(OSError, OceanBenchError):
+                        mark_failed(root_path, sp, err)
+                out[sp.run_id] = (sp.run_id, "failed", err)
+            return [out[sp.run_id] for sp in specs]
+    for sp in members:
+        state = run_state(root_path, sp).state
+        out[sp.run_id] = (sp.run_id, "done", None) if state == "done" else (
+            sp.run_id, "failed", f"its population ended but the run is {state}")
+    return [out[sp.run_id] for sp in specs]

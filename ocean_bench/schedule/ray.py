@@ -1,4 +1,5 @@
-"""Ray backend: the same runs as Ray tasks on an existing cluster (or a local Ray instance).
+"""Ray backend: the same populations as Ray tasks (one task per population) on an existing cluster
+(or a local Ray instance).
 
 Results go to ``root``, which must be a path every node sees (a shared filesystem) when the
 cluster has more than one node. A local instance binds to 127.0.0.1 and starts no dashboard.
@@ -11,13 +12,15 @@ from pathlib import Path
 
 from ocean_bench import OceanBenchError
 from ocean_bench.config import RunSpec
-from ocean_bench.schedule import execute
+from ocean_bench.schedule import execute_population, run_state
 
 
-def run_ray(specs: list[RunSpec], root: Path, address: str | None = None, cpus_per_run: int = 1,
+def run_ray(populations: list[list[RunSpec]], root: Path, address: str | None = None, cpus_per_run: int = 1,
             on_event: Callable[[str, RunSpec, str | None], None] | None = None,
             poll: Callable[[], None] | None = None) -> dict[str, str]:
-    """``address``: None starts a local instance; "auto" or "host:port" joins an existing cluster."""
+    """:func:`~ocean_bench.schedule.local.run_local`'s contract, one Ray task of ``cpus_per_run`` CPUs per
+    population; a task whose worker dies fails the members of its population that are not done. ``address``: None starts
+    a local instance; "auto" or "host:port" joins an existing cluster."""
     try:
         import ray
     except ImportError:
@@ -35,23 +38,26 @@ def run_ray(specs: list[RunSpec], root: Path, address: str | None = None, cpus_p
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise OceanBenchError(f"cannot connect to Ray at {address or 'a new local instance'}: {exc}") from None
     try:
-        task = ray.remote(num_cpus=cpus_per_run, max_retries=0)(execute)
+        task = ray.remote(num_cpus=cpus_per_run, max_retries=0)(execute_population)
         refs = {}
-        for spec in specs:
-            refs[task.remote(spec, str(Path(root).resolve()), cpus_per_run)] = spec
-            event("start", spec, None)
+        for pop in populations:
+            refs[task.remote(pop, str(Path(root).resolve()), cpus_per_run)] = pop
+            for spec in pop:
+                event("start", spec, None)
         results: dict[str, str] = {}
         pending = list(refs)
         while pending:
             done, pending = ray.wait(pending, num_returns=1, timeout=0.5)
             for ref in done:
-                spec = refs[ref]
+                pop = refs[ref]
                 try:
-                    run_id, status, err = ray.get(ref)
-                except ray.exceptions.RayError as exc:  # the worker died
-                    run_id, status, err = spec.run_id, "failed", f"ray worker failed: {type(exc).__name__}"
-                results[run_id] = status
-                event(status, spec, err)
+                    outcome = ray.get(ref)
+                except ray.exceptions.RayError as exc:  # the worker died: its finished members stay done
+                    outcome = [(spec.run_id, "done", None) if run_state(root, spec).state == "done"
+                               else (spec.run_id, "failed", f"ray worker failed: {type(exc).__name__}") for spec in pop]
+                for spec, (run_id, status, err) in zip(pop, outcome, strict=True):
+                    results[run_id] = status
+                    event(status, spec, err)
             if poll is not None:
                 poll()
         return results

@@ -292,3 +292,11 @@ def test_a_suite_file_that_is_not_toml_text(tmp_path, content):
 def test_a_folder_named_like_a_suite_file(tmp_path):
     (tmp_path / "dir.toml").mkdir()
     _check(tmp_path, ["run", "suite", str(tmp_path / "dir.toml"), "--dry-run"], ["dir.toml", "cannot be read"])
+
+
+@pytest.mark.parametrize("value", ["0", "-2", "two", "1.5"])
+def test_population_must_be_an_integer_of_at_least_one(tmp_path, value):
+    """Refused before any work: nothing trained, nothing written."""
+    suite = _suite(tmp_path, MATRIX)
+    _check(tmp_path, ["run", "suite", str(suite), "--population", value, "--results", str(tmp_path / "res")],
+           ["--population", "integer >= 1", repr(value)])

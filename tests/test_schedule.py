@@ -1,4 +1,5 @@
-"""The scheduler: SIGKILL and resume, failure isolation, status, and the Ray backend."""
+"""The scheduler: populations (grouping, per-member locks, the CLI flag and dry run, P = 2 equals P = 1),
+SIGKILL and resume, failure isolation, status, and the Ray backend."""
 
 import os
 import signal
@@ -6,17 +7,27 @@ import subprocess
 import sys
 import textwrap
 import time
+from dataclasses import replace
 
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+import ocean_bench.train as train
 from ocean_bench.cli import app
-from ocean_bench.schedule import run_state
-from ocean_bench.store import read_manifest
+from ocean_bench.locks import try_lock
+from ocean_bench.schedule import (
+    execute_population,
+    group_populations,
+    population_key,
+    progress_path,
+    read_progress,
+    run_lock_path,
+    run_state,
+)
+from ocean_bench.store import read_manifest, write_manifest, write_run
 from ocean_bench.suites import load_suite
 
-pytestmark = pytest.mark.slow
 runner = CliRunner()
 
 
@@ -41,6 +52,7 @@ def _cli(*args):
     return [sys.executable, "-m", "ocean_bench.cli", *args]
 
 
+@pytest.mark.slow
 def test_sigkill_midway_then_rerun_resumes_without_repeating(tmp_path):
     suite = _suite(tmp_path, ["mbpo", "noise"])
     res = tmp_path / "res"
@@ -80,6 +92,7 @@ def test_sigkill_midway_then_rerun_resumes_without_repeating(tmp_path):
     assert st.exit_code == 0 and "2 done, 0 running, 0 interrupted, 0 failed, 0 damaged, 0 missing" in st.output
 
 
+@pytest.mark.slow
 def test_a_failing_run_does_not_stop_the_others(tmp_path, monkeypatch):
     monkeypatch.setenv("D4RL_DATASET_DIR", str(tmp_path / "no-d4rl-here"))
     suite = _suite(tmp_path, ["mbpo"], 'source = ["d4rl", "builtin"]')
@@ -93,6 +106,7 @@ def test_a_failing_run_does_not_stop_the_others(tmp_path, monkeypatch):
     assert "1 done" in st.output and "1 failed" in st.output
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_same_results_as_local(tmp_path):
     pytest.importorskip("ray")
     suite = _suite(tmp_path, ["ocean"])
@@ -105,6 +119,7 @@ def test_ray_backend_gives_the_same_results_as_local(tmp_path):
     pd.testing.assert_frame_equal(a, b)
 
 
+@pytest.mark.slow
 def test_a_killed_worker_fails_only_its_run(tmp_path):
     import json
 
@@ -123,3 +138,164 @@ def test_a_killed_worker_fails_only_its_run(tmp_path):
     assert "worker process died" in out
     assert run_state(res, first).state == "failed" and "worker process died" in run_state(res, first).error
     assert run_state(res, second).state == "done"
+
+
+# -- populations ---------------------------------------------------------------------------------------
+CELLS = """
+profile = "test"
+seeds = 5
+[[matrix]]
+task = "hopper-random-v2"
+algo = "mopo"
+rollout = ["mbpo", "ocean"]
+[[matrix]]
+task = "hopper-random-v2"
+algo = "cql"
+[[matrix]]
+task = "hopper-random-v2"
+algo = "mopo"
+rollout = "mbpo"
+"dynamics.share_across_seeds" = false
+"""
+
+
+def _cells(tmp_path, text=CELLS):
+    """Four cells of five seeds: MOPO with MBPO and OCEAN rollouts (populations of any size), CQL and MOPO
+    with a dynamics model per seed (populations of 1); specs cell by cell, seeds ascending."""
+    p = tmp_path / "cells.toml"
+    p.write_text(text)
+    specs = list(load_suite(str(p)).specs)
+    return p, [specs[i:i + 5] for i in range(0, 20, 5)]
+
+
+def test_population_key_is_the_spec_but_its_seed(tmp_path):
+    _, (mbpo, ocean, cql, own) = _cells(tmp_path)
+    assert len({population_key(sp) for sp in mbpo}) == 1
+    assert len({population_key(sp) for cell in (mbpo, ocean, cql, own) for sp in cell}) == 4
+    # what else differs parts a population: the suite (its files' folder), the checkpoint interval
+    assert population_key(replace(mbpo[0], suite="other")) != population_key(mbpo[0])
+    assert population_key(replace(mbpo[0], checkpoint_every=1000)) != population_key(mbpo[0])
+
+
+def test_populations_are_a_cells_seeds_in_chunks_of_k_capped_by_max_population(tmp_path):
+    _, (mbpo, ocean, cql, own) = _cells(tmp_path)
+    specs = [*mbpo, *ocean, *cql, *own]
+    singles = [[sp] for sp in [*cql, *own]]  # CQL and per-seed dynamics models: max_population 1
+    assert all(train.max_population(sp) == 1 for sp in [*cql, *own]) and train.max_population(mbpo[0]) >= 5
+    assert group_populations(specs) == [mbpo, ocean, *singles]  # default: all of a cell's seeds
+    assert group_populations(specs, 5) == group_populations(specs, 50) == group_populations(specs)
+    assert group_populations(specs, 2) == [mbpo[:2], mbpo[2:4], mbpo[4:], ocean[:2], ocean[2:4], ocean[4:],
+                                           *singles]
+    assert group_populations(specs, 1) == [[sp] for sp in specs]  # each run alone, as before populations
+    # cells in the order they first appear, seeds ascending within each, whatever the input order
+    assert group_populations(specs[::-1], 3) == [*([sp] for sp in [*own, *cql]), ocean[:3], ocean[3:], mbpo[:3],
+                                                 mbpo[3:]]
+
+
+def test_dry_run_shows_the_populations(tmp_path):
+    path, _ = _cells(tmp_path)
+    lines = {}
+    for k in (None, "2", "1"):
+        args = ["run", "suite", str(path), "--dry-run", "--results", str(tmp_path / "res")]
+        out = runner.invoke(app, args + (["--population", k] if k else []), env={"COLUMNS": "200"})
+        assert out.exit_code == 0, out.output
+        lines[k] = out.output
+    assert "20 runs in 12 populations (2 of P = 5, 10 of P = 1)" in lines[None]
+    assert "20 runs in 16 populations (4 of P = 2, 12 of P = 1)" in lines["2"]
+    assert "20 runs in 20 populations (20 of P = 1)" in lines["1"]
+    ocean_row = next(ln for ln in lines["2"].splitlines() if " ocean " in ln)
+    assert "0,1,2,3,4" in ocean_row and "2 ×2, 1" in ocean_row  # the cell's populations: 2, 2, 1
+    assert not (tmp_path / "res").exists()
+
+
+def _finish(root, spec):
+    """What a finished run leaves: its Parquet file (with a final row), then a manifest that says done."""
+    write_run(root, spec.suite, spec.run_id, pd.DataFrame({"run_id": [spec.run_id], "step": [1], "final": [True]}))
+    write_manifest(root, spec.suite, spec.run_id, {"run_id": spec.run_id, "status": "done"})
+
+
+def test_a_population_claims_each_member_and_skips_those_held_or_done(tmp_path, monkeypatch):
+    _, (pop, *_) = _cells(tmp_path)
+    held, done, a, b, _ = pop
+    res = tmp_path / "res"
+    _finish(res, done)
+    trained = []
+
+    def fake_population(members, root, progress):
+        trained.append([sp.run_id for sp in members])
+        for sp in members:
+            with try_lock(run_lock_path(root, sp)) as free:
+                assert not free  # held by the population's process while it trains
+            progress(sp, "train", 1, 2)  # each member reports to its own progress file
+            assert read_progress(root, sp)["done"] == 1 and read_progress(root, sp)["phase"] == "train"
+            _finish(root, sp)
+
+    monkeypatch.setattr(train, "run_population", fake_population)
+    with try_lock(run_lock_path(res, held)) as mine:  # another holder of one member's lock
+        assert mine
+        out = execute_population([held, done, a, b], str(res), 1)
+    assert trained == [[a.run_id, b.run_id]]  # one population of the members left, once
+    assert out == [(held.run_id, "skipped", "another process is training it"),
+                   (done.run_id, "skipped", "another process has finished it"),
+                   (a.run_id, "done", None), (b.run_id, "done", None)]
+    assert not any(progress_path(res, sp).exists() for sp in pop)
+    for sp in (a, b):  # the locks are free again
+        with try_lock(run_lock_path(res, sp)) as free:
+            assert free
+
+
+def test_a_failing_population_fails_its_members_that_are_not_done(tmp_path, monkeypatch):
+    _, (pop, *_) = _cells(tmp_path)
+    first, second, third, fourth, _ = pop
+    res = tmp_path / "res"
+
+    def fake_population(members, root, progress):
+        _finish(root, members[0])  # trained before the failure
+        write_manifest(root, second.suite, second.run_id, {"run_id": second.run_id, "status": "failed",
+                                                            "error": "RuntimeError: boom"})  # the one that raised
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(train, "run_population", fake_population)
+    out = execute_population([first, second, third], str(res), 1)
+    assert out == [(first.run_id, "done", None), (second.run_id, "failed", "RuntimeError: boom"),
+                   (third.run_id, "failed", "its population failed: RuntimeError: boom")]
+    assert run_state(res, first).state == "done"
+    assert run_state(res, second).error == "RuntimeError: boom"
+    assert run_state(res, third).state == "failed" and run_state(res, third).error == out[2][2]
+    # a population that returns with a member not done: that member is not reported done
+    monkeypatch.setattr(train, "run_population", lambda members, root, progress: None)
+    assert execute_population([fourth], str(res), 1) == [
+        (fourth.run_id, "failed", "its population ended but the run is missing")]
+
+
+@pytest.mark.slow
+def test_a_population_of_two_writes_what_runs_alone_write(tmp_path):
+    """--population 2 over seeds 0-2 of one cell: populations {0, 1} and {2}; every seed's Parquet file,
+    samples and manifest equal those of --population 1, under the same run ids (seeds do not depend on
+    their companions)."""
+    p = tmp_path / "pair.toml"
+    p.write_text('profile = "test"\nseeds = 3\n[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\n'
+                 'rollout = "mbpo"\n')
+    s0, s1, s2 = load_suite(str(p)).specs
+    for k in ("1", "2"):
+        out = runner.invoke(app, ["run", "suite", str(p), "--results", str(tmp_path / k), "--population", k,
+                                  "--workers", "2", "--threads", "1"], env={"COLUMNS": "200"})
+        assert out.exit_code == 0 and "3 finished, 0 failed" in out.output, out.output
+    assert "3 to run on local in 2 populations (1 of P = 2, 1 of P = 1)" in out.output
+    runs = {k: sorted(f.name for f in (tmp_path / k / "pair" / "runs").iterdir()) for k in ("1", "2")}
+    assert runs["1"] == runs["2"] == sorted(f"{sp.run_id}.parquet" for sp in (s0, s1, s2))
+    for sp in (s0, s1, s2):
+        for folder in ("runs", "_samples"):
+            a, b = (pd.read_parquet(tmp_path / k / "pair" / folder / f"{sp.run_id}.parquet") for k in ("1", "2"))
+            pd.testing.assert_frame_equal(a.drop(columns="wall_time_s", errors="ignore"),
+                                          b.drop(columns="wall_time_s", errors="ignore"))
+        alone, together = (read_manifest(tmp_path / k, "pair", sp.run_id) for k in ("1", "2"))
+        for man in (alone, together):  # when and where it ran, and whether the run found the model cached
+            for key in ("started", "finished", "pid", "timing"):
+                man.pop(key)
+            for key in ("cached", "cache_key"):
+                man["dynamics"].pop(key, None)
+        assert alone == together and together["status"] == "done"
+    # seeds 0 and 1 trained in one process: one population
+    assert read_manifest(tmp_path / "2", "pair", s0.run_id)["pid"] == read_manifest(tmp_path / "2", "pair",
+                                                                                     s1.run_id)["pid"]

@@ -124,7 +124,7 @@ def group_populations(specs: list[RunSpec], k: int | None = None) -> list[list[R
     """``specs`` grouped into populations: specs with the same :func:`population_key` (one cell's seeds),
     seeds ascending, in chunks of at most ``min(k, max_population)`` (``k`` None: all of a cell's seeds,
     capped by :func:`ocean_bench.train.max_population`). Cells in the order they first appear in ``specs``;
-    ``k = 1``: one spec per population, in the order of ``specs``."""
+    ``k = 1``: each run alone (the scheduling before populations)."""
     from ocean_bench.train import max_population
 
     cells: dict[str, list[RunSpec]] = {}

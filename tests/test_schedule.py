@@ -299,3 +299,30 @@ def test_a_population_of_two_writes_what_runs_alone_write(tmp_path):
     # seeds 0 and 1 trained in one process: one population
     assert read_manifest(tmp_path / "2", "pair", s0.run_id)["pid"] == read_manifest(tmp_path / "2", "pair",
                                                                                      s1.run_id)["pid"]
+
+
+@pytest.mark.slow
+def test_a_killed_worker_fails_the_members_of_its_population_it_had_started(tmp_path):
+    """The worker training population {s0, s1} is killed while s0 trains: s0 fails ("worker process died",
+    it resumes on a rerun); s1 is done (retried, if the population had not started it) or failed likewise."""
+    import json
+
+    p = tmp_path / "pair.toml"
+    p.write_text('profile = "test"\nseeds = 2\n[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\n'
+                 'rollout = "mbpo"\n')
+    res = tmp_path / "res"
+    s0, s1 = load_suite(str(p)).specs
+    proc = subprocess.Popen(_cli("run", "suite", str(p), "--results", str(res), "--population", "2"),
+                            env={**os.environ, "COLUMNS": "200"}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+    man = res / "pair" / "_manifests" / f"{s0.run_id}.json"
+    deadline = time.time() + 120
+    while time.time() < deadline and not man.exists():
+        time.sleep(0.1)
+    os.kill(json.loads(man.read_text())["pid"], signal.SIGKILL)
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 1, out
+    assert "in 1 population (1 of P = 2)" in out and "worker process died" in out
+    assert run_state(res, s0).state == "failed" and "worker process died" in run_state(res, s0).error
+    second = run_state(res, s1)
+    assert second.state == "done" or (second.state == "failed" and "worker process died" in second.error)

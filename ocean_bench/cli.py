@@ -147,14 +147,14 @@ def run_suite(
     seeds: str = typer.Option(None, help="N (seeds 0..N-1) or a comma list, instead of the suite's."),
     only: list[str] = typer.Option(None, help="Keep runs matching key=value (task=, algo=, rollout=, seed=...)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the matrix and the estimated cost; run nothing."),
-    workers: int = typer.Option(1, help="Parallel runs."),
-    threads: int = typer.Option(None, help="Torch threads per run (Ray: CPUs per task); default cores/workers. "
+    workers: int = typer.Option(1, help="Worker processes, each training one population at a time."),
+    threads: int = typer.Option(None, help="Torch threads per worker (Ray: CPUs per task); default cores/workers. "
                                            "Use 1 on a machine other jobs share: OpenMP threads that wait on a "
                                            "busy core can make a step 50x slower."),
     backend: str = typer.Option("local", help="local | ray."),
-    population: str = typer.Option(None, help="Seeds per population (one cell's seeds trained together in one "
-                                              "process): K >= 1; 1 trains each run alone. Default: all of a "
-                                              "cell's seeds, capped so memory fits."),
+    population: str = typer.Option(None, metavar="K", help="Seeds per population (one cell's seeds trained "
+                                   "together in one process): K >= 1; 1 trains each run alone. Default: all of "
+                                   "a cell's seeds, capped so memory fits."),
     address: str = typer.Option(None, help="Ray cluster address ('auto', host:port); none: a local instance."),
     results: Path = typer.Option(Path("results"), help="Results root (shared by all nodes for --backend ray)."),
 ) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -158,6 +159,8 @@ def run_suite(
                                    "a cell's seeds, capped so memory fits."),
     address: str = typer.Option(None, help="Ray cluster address ('auto', host:port); none: a local instance."),
     results: Path = typer.Option(Path("results"), help="Results root (shared by all nodes for --backend ray)."),
+    device: str = typer.Option(None, help="cpu | cuda | cuda:N for every run (not part of run ids); default: "
+                                          "the suite's (cpu)."),
 ) -> None:
     """Run every run of a suite that is not done yet (finished runs are skipped, interrupted ones resume,
     damaged ones are moved to <results>/<suite>/_damaged/ and trained again), the seeds of each cell
@@ -174,6 +177,8 @@ def run_suite(
         if threads is not None and threads < 1:
             raise OceanBenchError(f"--threads must be >= 1, got {threads}")
         k = _population_size(population)
+        if device is not None:
+            specs = [dataclasses.replace(sp, device=device) for sp in specs]
     except OceanBenchError as exc:
         _fail(exc)
     if not specs:
@@ -318,10 +323,15 @@ def _print_matrix(s, specs, pops: list[list]) -> None:
                       _sizes([size[g.run_id] for g in group if g.run_id in first]), f"{group[0].total_steps:,}")
     console.print(table)
     total_steps = sum(sp.total_steps for sp in specs)
-    secs = sum(estimate_seconds(sp) for sp in specs)
+    dev = specs[0].device
+
+    def cost(group) -> float:
+        return sum(estimate_seconds(sp, size[sp.run_id], dev) for sp in group) / 3600
+
+    unit = "GPU" if dev.startswith("cuda") else "CPU"
     console.print(f"{len(specs)} runs in {_populations_line(pops)}, {total_steps:,} gradient steps; estimated "
-                  f"{secs / 3600:.1f} CPU-hours on this machine (one run at a time; measured throughput, "
-                  f"excluding data generation and dynamics training)")
+                  f"{cost(specs):.1f} {unit}-hours on this machine ({dev}; one population at a time at the "
+                  f"population rates measured now; excluding data generation and dynamics training)")
     from ocean_bench.config import MODEL_FREE
 
     free = [sp for sp in specs if sp.agent.algo in MODEL_FREE]
@@ -329,12 +339,10 @@ def _print_matrix(s, specs, pops: list[list]) -> None:
         for algo in sorted({sp.agent.algo for sp in free}):
             group = [sp for sp in free if sp.agent.algo == algo]
             console.print(f"  of which {algo} (model-free baseline): {len(group)} runs, "
-                          f"{sum(sp.total_steps for sp in group):,} gradient steps, "
-                          f"{sum(estimate_seconds(sp) for sp in group) / 3600:.1f} CPU-hours")
+                          f"{sum(sp.total_steps for sp in group):,} gradient steps, {cost(group):.1f} {unit}-hours")
         rest = [sp for sp in specs if sp.agent.algo not in MODEL_FREE]
         if rest:
-                console.print(f"  model-based runs: {len(rest)} runs, "
-                          f"{sum(estimate_seconds(sp) for sp in rest) / 3600:.1f} CPU-hours")
+            console.print(f"  model-based runs: {len(rest)} runs, {cost(rest):.1f} {unit}-hours")
 
 
 @app.command("status")
@@ -429,13 +437,15 @@ def regress(
         except OceanBenchError as exc:
             _fail(exc)
     table = Table(title=escape(f"regress {s.name} vs {baseline} (tolerance: max({abs_floor}, Welch {1 - alpha:.0%}))"))
-    for col in ("cell", "seeds", "baseline", "current", "delta", "tolerance", "explored", "verdict"):
+    # the explored fraction (baseline -> current) only where a cell's rollouts explore
+    explored = any(v.explored_baseline > 0 or v.explored_current > 0 for v in verdicts)
+    for col in ("cell", "seeds", "baseline", "current", "delta", "tolerance", *(["explored"] * explored), "verdict"):
         table.add_column(col)
     colour = {"ok": "green", "improved": "yellow", "config changed": "yellow"}
     for v in verdicts:
-        explored = "" if math.isnan(v.explored_baseline) else f"{v.explored_baseline:.3f} -> {v.explored_current:.3f}"
+        frac = "" if math.isnan(v.explored_baseline) else f"{v.explored_baseline:.2f}>{v.explored_current:.2f}"
         table.add_row(escape(v.label()), f"{v.n_current}/{v.n_baseline}", f"{v.baseline_mean:.2f}",
-                      f"{v.current_mean:.2f}", f"{v.delta:+.2f}", f"{v.tolerance:.2f}", explored,
+                      f"{v.current_mean:.2f}", f"{v.delta:+.2f}", f"{v.tolerance:.2f}", *([frac] * explored),
                       f"[{colour.get(v.verdict, 'red')}]{v.verdict}[/]")
     console.print(table)
     bad = [v for v in verdicts if not v.ok]
@@ -478,8 +488,11 @@ def report(
 @app.command("bench")
 def bench(
     seconds: float = typer.Option(0.7, help="Measuring time per item, in 5 windows whose median counts."),
+    population: int = typer.Option(8, help="The population size measured beside P = 1 (CUDA: twice this)."),
 ) -> None:
-    """Throughput on this machine (CPU, and CUDA when present), next to OfflineRL-Kit's on a 2-core CPU."""
+    """Throughput on this machine (CPU, and CUDA when present): agent updates in seed-steps/s for a
+    single seed and for a population (seeds batched in one process); OfflineRL-Kit's published-here
+    reference rates beside them (measured once on a 2-core CPU, not now: no ratio is taken)."""
     import torch
     from rich.table import Table
 
@@ -488,29 +501,35 @@ def bench(
 
     try:
         check_range("--seconds", seconds, "> 0")
+        check_range("--population", population, ">= 1")
     except OceanBenchError as exc:
         _fail(exc)
-    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
-    table = Table(title=f"ocean-bench throughput (walker2d sizes, batch 256; torch {torch.__version__}, "
+    columns = [("cpu", 1), ("cpu", population)]
+    if torch.cuda.is_available():
+        columns += [("cuda", 1), ("cuda", 2 * population)]
+    table = Table(title=f"ocean-bench throughput (walker2d sizes, batch 256 per seed; torch {torch.__version__}, "
                         f"{torch.get_num_threads()} CPU threads)")
-    for col in ("item", *devices, "OfflineRL-Kit (2-core CPU)", "ratio (cpu)"):
-        table.add_column(col)
-    rates = {d: measured_rates(d, seconds) for d in devices}
-    labels = {"sac_steps_per_s": "SAC update, steps/s",
+    table.add_column("item")
+    for dev, p in columns:
+        table.add_column(f"{dev} P={p}")
+    table.add_column("OfflineRL-Kit (reference, 2-core CPU, one seed)")
+    rates = {(d, p): measured_rates(d, seconds, population=p) for d, p in columns}
+    labels = {"sac_steps_per_s": "SAC update, seed-steps/s",
               "sac_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
-              "combo_steps_per_s": "COMBO update, steps/s",
+              "combo_steps_per_s": "COMBO update, seed-steps/s",
               "combo_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
-              "cql_steps_per_s": "CQL update (model-free), steps/s",
-              "td3bc_steps_per_s": "TD3+BC update (model-free; actor every 2nd), steps/s",
-              "iql_steps_per_s": "IQL update (model-free), steps/s",
+              "cql_steps_per_s": "CQL update (model-free), seed-steps/s",
+              "td3bc_steps_per_s": "TD3+BC update (model-free; actor every 2nd), seed-steps/s",
+              "iql_steps_per_s": "IQL update (model-free), seed-steps/s",
               "dynamics_steps_per_s": "dynamics training step (7 members), steps/s",
               "dynamics_bf16_steps_per_s": "  same, bf16 matmuls (opt-in: dynamics.precision)",
-              "model_rows_per_s": "model step + uncertainty, rows/s (ours: 5 elites; OfflineRL-Kit: all 7)",
+              "model_rows_per_s": "model step + uncertainty (all 7 members), rows/s",
               "model_rows_bf16_per_s": "  same, bf16 matmuls (opt-in: rollout.model_precision)"}
     for key, label in labels.items():
-        ref = REFERENCE.get(key.replace("_bf16", ""))
-        table.add_row(label, *(f"{rates[d][key]:,.0f}" for d in devices), f"{ref:,.0f}" if ref else "",
-                      f"{rates['cpu'][key] / ref:.1f}x" if ref else "")
+        per_seed = key.endswith("_steps_per_s") and not key.startswith("dynamics")
+        cells = [f"{rates[(d, p)][key] * (p if per_seed else 1):,.0f}" for d, p in columns]
+        ref = REFERENCE.get(key.replace("_bf16", "")) if "bf16" not in key else None
+        table.add_row(label, *cells, f"{ref:,.0f}" if ref else "")
     console.print(table)
 
 

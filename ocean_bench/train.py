@@ -509,17 +509,3 @@ def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, d
         "wall_time_s": wall,
     }
 
-
-def max_population(spec: RunSpec) -> int:
-    """The largest population ``spec`` may train in (interim rule): 1 for the algorithms not yet batched
-    and for seeds that train their own dynamics model (they cannot share one); otherwise no limit."""
-    if spec.agent.algo in ("rambo", "cql", "td3bc", "iql") or not spec.dynamics.share_across_seeds:
-        return 1
-    return sys.maxsize
-
-
-def run_population(specs, results_root, progress=None):
-    """Train ``specs`` (one cell's seeds) as one population and write each seed's Parquet file and
-    manifest as :func:`run` does; ``progress(spec, phase, done, total)`` (interim: one after the other)."""
-    for spec in specs:
-        run(spec, results_root, None if progress is None else (lambda ph, d, t, s=spec: progress(s, ph, d, t)))

@@ -399,13 +399,16 @@ def test_dynamics_init_is_offlinerl_kits_truncated_normal():
 
 
 def test_deterministic_action_draws_no_random_numbers():
-    agent = SAC(AgentConfig(hidden=(8,)), OBS, ACT)
+    """Neither the global stream nor the seeds' own agent streams move when evaluating."""
+    agent = SAC(AgentConfig(hidden=(8,)), OBS, ACT, seeds=[0, 1])
+    before = [s.clone() for s in agent.rng.get_state()]
     torch.manual_seed(5)
-    agent.act(torch.randn(3, OBS), deterministic=True)
+    agent.act(torch.randn(2, 3, OBS), deterministic=True)
     after_act = torch.rand(1)
     torch.manual_seed(5)
-    torch.randn(3, OBS)
+    torch.randn(2, 3, OBS)
     assert torch.equal(torch.rand(1), after_act)
+    assert all(torch.equal(a, b) for a, b in zip(before, agent.rng.get_state()))
 
 
 def test_squash_correction_is_offlinerl_kits():

@@ -177,11 +177,12 @@ def execute_population(specs: list[RunSpec], root: str, threads: int) -> list[tu
                     out[spec.run_id] = (spec.run_id, "skipped", "another process has finished it")
                 else:
                     members.append(spec)
+            results: dict = {}
             if members:
                 writers = {sp.run_id: ProgressWriter(progress_path(root_path, sp)) for sp in members}
                 try:
-                    run_population(members, root_path, lambda sp, phase, done, total:
-                                   writers[sp.run_id](phase, done, total))
+                    results = run_population(members, root_path, lambda sp, phase, done, total:
+                                             writers[sp.run_id](phase, done, total))
                 finally:
                     for sp in members:
                         progress_path(root_path, sp).unlink(missing_ok=True)
@@ -203,7 +204,11 @@ def execute_population(specs: list[RunSpec], root: str, threads: int) -> list[tu
                 out[sp.run_id] = (sp.run_id, "failed", err)
             return [out[sp.run_id] for sp in specs]
     for sp in members:
-        state = run_state(root_path, sp).state
-        out[sp.run_id] = (sp.run_id, "done", None) if state == "done" else (
-            sp.run_id, "failed", f"its population ended but the run is {state}")
+        state, res = run_state(root_path, sp).state, results.get(sp.run_id)
+        if state == "done":
+            out[sp.run_id] = (sp.run_id, "done", None)
+        elif isinstance(res, BaseException):  # this seed failed alone (e.g. it diverged); its companions went on
+            out[sp.run_id] = (sp.run_id, "failed", f"{type(res).__name__}: {res}".strip().splitlines()[-1])
+        else:
+            out[sp.run_id] = (sp.run_id, "failed", f"its population ended but the run is {state}")
     return [out[sp.run_id] for sp in specs]

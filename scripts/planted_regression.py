@@ -30,7 +30,7 @@ def _no_exploration() -> None:
     range is dead code and OCEAN stores only policy transitions (truncation still applies)."""
     from ocean_bench.rollout.ocean import OceanRollout
 
-    OceanRollout.threshold = lambda self, state_u: float("-inf")
+    OceanRollout.threshold = lambda self, state_u, alive: float("-inf")
 
 
 def _no_model_penalty() -> None:

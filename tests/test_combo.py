@@ -6,6 +6,7 @@ import math
 import pandas as pd
 import pytest
 import torch
+from state_fixtures import assert_states_equal
 from test_end_to_end import EXPECTED_COLUMNS, tiny_spec
 from torch import nn
 
@@ -197,22 +198,6 @@ def test_state_dict_roundtrip():
     assert torch.equal(b.cql_multiplier(), a.cql_multiplier()) and a.cql_multiplier().item() != 1.0
     batch = _batch(seed=1)
     torch.testing.assert_close(b.critic_loss(batch)[0], a.critic_loss(batch)[0], rtol=0, atol=0)
-
-
-def assert_states_equal(got, want, where="state"):
-    """Nested states (dicts, lists, tensors, plain values) equal bit for bit."""
-    if isinstance(want, torch.Tensor):
-        assert torch.equal(got, want), where
-    elif isinstance(want, dict):
-        assert got.keys() == want.keys(), where
-        for key in want:
-            assert_states_equal(got[key], want[key], f"{where}.{key}")
-    elif isinstance(want, (list, tuple)):
-        assert len(got) == len(want), where
-        for i, (g, w) in enumerate(zip(got, want)):
-            assert_states_equal(g, w, f"{where}[{i}]")
-    else:
-        assert got == want, where
 
 
 def companion_independence(make, steps: int = 10, n: int = 16) -> None:

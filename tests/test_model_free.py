@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from state_fixtures import assert_states_equal
 from typer.testing import CliRunner
 
 from ocean_bench import OceanBenchError
@@ -53,22 +54,6 @@ def spread_dataset(n: int = 50) -> Dataset:
     return dataset(rng.normal(size=n), (np.arange(n) % 10 == 9).astype(np.float32), obs)
 
 
-def assert_same_state(a, b, path="state"):
-    """Nested states (dicts, lists, tensors, plain values) equal bit for bit."""
-    if isinstance(a, torch.Tensor):
-        assert isinstance(b, torch.Tensor) and a.shape == b.shape and torch.equal(a, b), path
-    elif isinstance(a, dict):
-        assert a.keys() == b.keys(), path
-        for k in a:
-            assert_same_state(a[k], b[k], f"{path}.{k}")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b)):
-            assert_same_state(x, y, f"{path}[{i}]")
-    else:
-        assert a == b, path
-
-
 def make(algo: str, seeds, **cfg):
     agent_cls = TD3BC if algo == "td3bc" else IQL
     return agent_cls(AgentConfig(algo=algo, hidden=(32, 32), **cfg), OBS, ACT, seeds=seeds)
@@ -97,7 +82,7 @@ def test_a_seed_in_a_population_equals_the_seed_alone(algo):
     pop, alone = make(algo, [0, 1, 2, 3]), make(algo, [2])
     for agent in (pop, alone):
         agent.fit_dataset(ds)
-    assert_same_state(member_state(pop.state_dict(), 2, 4), alone.state_dict())
+    assert_states_equal(member_state(pop.state_dict(), 2, 4), alone.state_dict())
     assert not torch.equal(member_state(pop.state_dict(), 1, 4)["actor"]["net.out.weight"],
                            alone.state_dict()["actor"]["net.out.weight"])
     steps = range(1, 11)
@@ -106,7 +91,7 @@ def test_a_seed_in_a_population_equals_the_seed_alone(algo):
         for k, v in info_pop.items():
             assert v.shape == (4,) and not v.requires_grad, k
             assert torch.equal(v[2:3], info_alone[k]), k
-    assert_same_state(member_state(pop.state_dict(), 2, 4), alone.state_dict())
+    assert_states_equal(member_state(pop.state_dict(), 2, 4), alone.state_dict())
     obs = torch.randn(4, 6, OBS)
     acts = pop.act(obs)
     assert acts.shape == (4, 6, ACT)
@@ -140,7 +125,7 @@ def test_model_free_agent_is_deterministic_and_resumes_identically(algo):
     for a, b in zip(ref_info, info):
         for k in a:
             assert torch.equal(a[k], b[k]), k
-    assert_same_state(ref.state_dict(), resumed.state_dict())
+    assert_states_equal(ref.state_dict(), resumed.state_dict())
     obs = torch.randn(2, 4, OBS)
     assert torch.equal(ref.act(obs), resumed.act(obs))
 

@@ -3,6 +3,7 @@ import math
 
 import pytest
 import torch
+from state_fixtures import assert_states_equal
 
 from ocean_bench.agents.mopo import MOPO
 from ocean_bench.agents.sac import SAC
@@ -151,16 +152,6 @@ def test_agent_precision_is_validated_and_fp32_stays_out_of_the_hash():
     assert bf16.config_hash != spec.config_hash
 
 
-def _equal(a, b) -> bool:
-    if isinstance(a, torch.Tensor):
-        return torch.equal(a, b)
-    if isinstance(a, dict):
-        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
-    return a == b
-
-
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 @pytest.mark.parametrize("algo", ["mopo", "sac"])
 def test_a_seed_in_a_population_equals_the_seed_alone(algo, precision):
@@ -174,14 +165,14 @@ def test_a_seed_in_a_population_equals_the_seed_alone(algo, precision):
     make = (lambda seeds: MOPO(cfg, 4, 2, 1.0, seeds=seeds)) if algo == "mopo" else \
         (lambda seeds: SAC(cfg, 4, 2, seeds=seeds))
     pop, alone = make(list(range(8))), make([3])
-    assert _equal(member_state(pop.state_dict(), 3, 8), alone.state_dict())  # initialised as alone
+    assert_states_equal(member_state(pop.state_dict(), 3, 8), alone.state_dict())  # initialised as alone
     for step in range(1, 21):
         batch = _batch(64, P=8)
         pop.set_step(step, 20)
         alone.set_step(step, 20)
         lp, la = pop.update(batch), alone.update({k: v[3:4] for k, v in batch.items()})
         assert all(torch.equal(lp[k][3:4], la[k]) for k in la), step
-    assert _equal(member_state(pop.state_dict(), 3, 8), alone.state_dict())
+    assert_states_equal(member_state(pop.state_dict(), 3, 8), alone.state_dict())
     obs = torch.randn(8, 5, 4)
     assert torch.equal(pop.act(obs)[3:4], alone.act(obs[3:4]))
 

@@ -1,6 +1,7 @@
 """The scheduler: populations (grouping, per-member locks, the CLI flag and dry run, P = 2 equals P = 1),
 SIGKILL and resume, failure isolation, status, and the Ray backend."""
 
+import json
 import os
 import signal
 import subprocess
@@ -8,6 +9,7 @@ import sys
 import textwrap
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -50,6 +52,19 @@ def _cli(*args):
     if args[:2] == ("run", "suite"):
         args = (*args, "--threads", "1")
     return [sys.executable, "-m", "ocean_bench.cli", *args]
+
+
+def _kill_worker_of(cmd: list[str], manifest: Path) -> tuple[str, int]:
+    """Start ``cmd`` (a ``run suite``), SIGKILL the worker process named by ``manifest`` once it
+    appears, and return the command's output and exit code."""
+    proc = subprocess.Popen(cmd, env={**os.environ, "COLUMNS": "200"}, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not manifest.exists():
+        time.sleep(0.1)
+    os.kill(json.loads(manifest.read_text())["pid"], signal.SIGKILL)
+    out, _ = proc.communicate(timeout=300)
+    return out, proc.returncode
 
 
 @pytest.mark.slow
@@ -121,20 +136,13 @@ def test_ray_backend_gives_the_same_results_as_local(tmp_path):
 
 @pytest.mark.slow
 def test_a_killed_worker_fails_only_its_run(tmp_path):
-    import json
 
     suite = _suite(tmp_path, ["mbpo", "noise"])
     res = tmp_path / "res"
     first, second = load_suite(str(suite)).specs
-    proc = subprocess.Popen(_cli("run", "suite", str(suite), "--results", str(res)), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    man = res / "sched" / "_manifests" / f"{first.run_id}.json"
-    deadline = time.time() + 120
-    while time.time() < deadline and not man.exists():
-        time.sleep(0.1)
-    os.kill(json.loads(man.read_text())["pid"], signal.SIGKILL)
-    out, _ = proc.communicate(timeout=300)
-    assert proc.returncode == 1, out
+    out, rc = _kill_worker_of(_cli("run", "suite", str(suite), "--results", str(res)),
+                              res / "sched" / "_manifests" / f"{first.run_id}.json")
+    assert rc == 1, out
     assert "worker process died" in out
     assert run_state(res, first).state == "failed" and "worker process died" in run_state(res, first).error
     assert run_state(res, second).state == "done"
@@ -305,23 +313,15 @@ def test_a_population_of_two_writes_what_runs_alone_write(tmp_path):
 def test_a_killed_worker_fails_the_members_of_its_population_it_had_started(tmp_path):
     """The worker training population {s0, s1} is killed while s0 trains: s0 fails ("worker process died",
     it resumes on a rerun); s1 is done (retried, if the population had not started it) or failed likewise."""
-    import json
 
     p = tmp_path / "pair.toml"
     p.write_text('profile = "test"\nseeds = 2\n[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\n'
                  'rollout = "mbpo"\n')
     res = tmp_path / "res"
     s0, s1 = load_suite(str(p)).specs
-    proc = subprocess.Popen(_cli("run", "suite", str(p), "--results", str(res), "--population", "2"),
-                            env={**os.environ, "COLUMNS": "200"}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, start_new_session=True)
-    man = res / "pair" / "_manifests" / f"{s0.run_id}.json"
-    deadline = time.time() + 120
-    while time.time() < deadline and not man.exists():
-        time.sleep(0.1)
-    os.kill(json.loads(man.read_text())["pid"], signal.SIGKILL)
-    out, _ = proc.communicate(timeout=300)
-    assert proc.returncode == 1, out
+    out, rc = _kill_worker_of(_cli("run", "suite", str(p), "--results", str(res), "--population", "2"),
+                              res / "pair" / "_manifests" / f"{s0.run_id}.json")
+    assert rc == 1, out
     assert "in 1 population (1 of P = 2)" in out and "worker process died" in out
     assert run_state(res, s0).state == "failed" and "worker process died" in run_state(res, s0).error
     second = run_state(res, s1)

@@ -158,7 +158,7 @@ algo = "mopo"
 rollout = ["mbpo", "ocean"]
 [[matrix]]
 task = "hopper-random-v2"
-algo = "cql"
+algo = "rambo"
 [[matrix]]
 task = "hopper-random-v2"
 algo = "mopo"
@@ -168,8 +168,8 @@ rollout = "mbpo"
 
 
 def _cells(tmp_path, text=CELLS):
-    """Four cells of five seeds: MOPO with MBPO and OCEAN rollouts (populations of any size), CQL and MOPO
-    with a dynamics model per seed (populations of 1); specs cell by cell, seeds ascending."""
+    """Four cells of five seeds: MOPO with MBPO and OCEAN rollouts (populations of any size), RAMBO and
+    MOPO with a dynamics model per seed (populations of 1); specs cell by cell, seeds ascending."""
     p = tmp_path / "cells.toml"
     p.write_text(text)
     specs = list(load_suite(str(p)).specs)
@@ -177,26 +177,26 @@ def _cells(tmp_path, text=CELLS):
 
 
 def test_population_key_is_the_spec_but_its_seed(tmp_path):
-    _, (mbpo, ocean, cql, own) = _cells(tmp_path)
+    _, (mbpo, ocean, rambo, own) = _cells(tmp_path)
     assert len({population_key(sp) for sp in mbpo}) == 1
-    assert len({population_key(sp) for cell in (mbpo, ocean, cql, own) for sp in cell}) == 4
+    assert len({population_key(sp) for cell in (mbpo, ocean, rambo, own) for sp in cell}) == 4
     # what else differs parts a population: the suite (its files' folder), the checkpoint interval
     assert population_key(replace(mbpo[0], suite="other")) != population_key(mbpo[0])
     assert population_key(replace(mbpo[0], checkpoint_every=1000)) != population_key(mbpo[0])
 
 
 def test_populations_are_a_cells_seeds_in_chunks_of_k_capped_by_max_population(tmp_path):
-    _, (mbpo, ocean, cql, own) = _cells(tmp_path)
-    specs = [*mbpo, *ocean, *cql, *own]
-    singles = [[sp] for sp in [*cql, *own]]  # CQL and per-seed dynamics models: max_population 1
-    assert all(train.max_population(sp) == 1 for sp in [*cql, *own]) and train.max_population(mbpo[0]) >= 5
+    _, (mbpo, ocean, rambo, own) = _cells(tmp_path)
+    specs = [*mbpo, *ocean, *rambo, *own]
+    singles = [[sp] for sp in [*rambo, *own]]  # RAMBO and per-seed dynamics models: max_population 1
+    assert all(train.max_population(sp) == 1 for sp in [*rambo, *own]) and train.max_population(mbpo[0]) >= 5
     assert group_populations(specs) == [mbpo, ocean, *singles]  # default: all of a cell's seeds
     assert group_populations(specs, 5) == group_populations(specs, 50) == group_populations(specs)
     assert group_populations(specs, 2) == [mbpo[:2], mbpo[2:4], mbpo[4:], ocean[:2], ocean[2:4], ocean[4:],
                                            *singles]
     assert group_populations(specs, 1) == [[sp] for sp in specs]  # each run alone, as before populations
     # cells in the order they first appear, seeds ascending within each, whatever the input order
-    assert group_populations(specs[::-1], 3) == [*([sp] for sp in [*own, *cql]), ocean[:3], ocean[3:], mbpo[:3],
+    assert group_populations(specs[::-1], 3) == [*([sp] for sp in [*own, *rambo]), ocean[:3], ocean[3:], mbpo[:3],
                                                  mbpo[3:]]
 
 

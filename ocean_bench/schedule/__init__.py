@@ -204,7 +204,7 @@ def execute_population(specs: list[RunSpec], root: str, threads: int) -> list[tu
                 out[sp.run_id] = (sp.run_id, "failed", err)
             return [out[sp.run_id] for sp in specs]
     for sp in members:
-        state, res = run_state(root_path, sp).state, results.get(sp.run_id)
+        state, res = run_state(root_path, sp).state, (results or {}).get(sp.run_id)
         if state == "done":
             out[sp.run_id] = (sp.run_id, "done", None)
         elif isinstance(res, BaseException):  # this seed failed alone (e.g. it diverged); its companions went on

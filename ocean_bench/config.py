@@ -482,6 +482,14 @@ class RunSpec:
         return f"{task}-{self.agent.algo}-{self.rollout_name}-s{self.seed}-{self.config_hash}"
 
 
+def population_key(spec: RunSpec) -> str:
+    """What the seeds of one population share: the whole spec but its seed (suite, device and
+    checkpoint interval included), as canonical JSON. Specs with equal keys may train together."""
+    d = spec.to_dict()
+    d.pop("seed")
+    return json.dumps(d, sort_keys=True, default=str)
+
+
 def model_options(spec: RunSpec) -> list[str]:
     """The model-based settings ``spec`` sets (``section.field=value``): rollout settings other than
     the defaults, the model loop's agent fields that are None by default, a real ratio other than 1."""

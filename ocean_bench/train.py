@@ -30,7 +30,15 @@ import ocean_bench
 from ocean_bench import OceanBenchError
 from ocean_bench.agents import make_agent
 from ocean_bench.buffer import ReplayBuffer
-from ocean_bench.config import AGENT_RESOLVED, CQL_WEIGHT, MODEL_FREE, RunSpec, resolve_agent, resolve_dynamics
+from ocean_bench.config import (
+    AGENT_RESOLVED,
+    CQL_WEIGHT,
+    MODEL_FREE,
+    RunSpec,
+    population_key,
+    resolve_agent,
+    resolve_dynamics,
+)
 from ocean_bench.data import load_dataset
 from ocean_bench.data.tasks import get_task, task_hparams
 from ocean_bench.dynamics.ensemble import DynamicsModel
@@ -120,13 +128,6 @@ POPULATION_MEMORY_BYTES = 8 * 2**30
 MAX_POPULATION = 64
 
 
-def population_of(spec: RunSpec) -> tuple:
-    """What seeds must share to train as one population: everything but the seed."""
-    d = spec.to_dict()
-    d.pop("seed")
-    return tuple(sorted((k, json.dumps(v, sort_keys=True, default=str)) for k, v in d.items()))
-
-
 def max_population(spec: RunSpec) -> int:
     """The most seeds ``spec`` may train with in one process: 1 for RAMBO (its adversarial update
     changes the dynamics model of one seed) and for seeds with their own dynamics model
@@ -154,7 +155,7 @@ def run(spec: RunSpec, results_root: Path, progress: Callable[[str, int, int], N
 
 def run_population(specs: list[RunSpec], results_root: Path,
                    progress: Callable[[RunSpec, str, int, int], None] | None = None) -> dict:
-    """Train ``specs`` -- seeds of one cell (:func:`population_of` equal) -- as one population in this
+    """Train ``specs`` -- seeds of one cell (equal :func:`~ocean_bench.config.population_key`) -- as one population in this
     process, and write each seed's Parquet file and manifest as a run of its own.
 
     Returns run_id -> its rows (DataFrame), or the exception that failed that seed (a seed that
@@ -164,7 +165,7 @@ def run_population(specs: list[RunSpec], results_root: Path,
     numbers are then the same as without the interruption). ``progress(spec, phase, done, total)``
     is called for every seed as work advances (phase: data, dynamics, train)."""
     specs = sorted(specs, key=lambda s: s.seed)
-    if len({population_of(s) for s in specs}) != 1 or len({s.seed for s in specs}) != len(specs):
+    if len({population_key(s) for s in specs}) != 1 or len({s.seed for s in specs}) != len(specs):
         raise OceanBenchError("a population is seeds of one cell: the specs must differ in their seed only")
     check_writable(results_root, specs[0].suite)
     manifests = {}

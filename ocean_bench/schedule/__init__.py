@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ocean_bench import OceanBenchError
-from ocean_bench.config import RunSpec
+from ocean_bench.config import RunSpec, population_key
 from ocean_bench.store import DamagedRun, read_manifest, read_run, run_path, write_manifest
 
 STATES = ("done", "running", "interrupted", "failed", "damaged", "missing")
@@ -110,14 +110,6 @@ def read_progress(root: Path, spec: RunSpec) -> dict | None:
 def run_lock_path(root: Path, spec: RunSpec) -> Path:
     """The per-run lock (``<root>/<suite>/_locks/<run_id>.lock``) a process holds while it trains the run."""
     return Path(root) / spec.suite / "_locks" / spec.run_id
-
-
-def population_key(spec: RunSpec) -> str:
-    """What the seeds of one population share: the whole spec but its seed (suite, device and
-    checkpoint interval included), as canonical JSON. Specs with equal keys may train together."""
-    d = spec.to_dict()
-    d.pop("seed")
-    return json.dumps(d, sort_keys=True, default=str)
 
 
 def group_populations(specs: list[RunSpec], k: int | None = None) -> list[list[RunSpec]]:

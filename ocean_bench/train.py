@@ -155,8 +155,8 @@ def run(spec: RunSpec, results_root: Path, progress: Callable[[str, int, int], N
 
 def run_population(specs: list[RunSpec], results_root: Path,
                    progress: Callable[[RunSpec, str, int, int], None] | None = None) -> dict:
-    """Train ``specs`` -- seeds of one cell (equal :func:`~ocean_bench.config.population_key`) -- as one population in this
-    process, and write each seed's Parquet file and manifest as a run of its own.
+    """Train ``specs`` -- seeds of one cell (equal :func:`~ocean_bench.config.population_key`) -- as one
+    population in this process, and write each seed's Parquet file and manifest as a run of its own.
 
     Returns run_id -> its rows (DataFrame), or the exception that failed that seed (a seed that
     diverges fails alone; its companions go on). An error of the whole population (bad data, an

@@ -298,13 +298,14 @@ def test_a_population_of_two_writes_what_runs_alone_write(tmp_path):
             pd.testing.assert_frame_equal(a.drop(columns="wall_time_s", errors="ignore"),
                                           b.drop(columns="wall_time_s", errors="ignore"))
         alone, together = (read_manifest(tmp_path / k, "pair", sp.run_id) for k in ("1", "2"))
-        for man in (alone, together):  # when and where it ran, and whether the run found the model cached
-            for key in ("started", "finished", "pid", "timing"):
+        for man in (alone, together):  # when, where and beside whom it ran, whether it found the model cached
+            for key in ("started", "finished", "pid", "timing", "population"):
                 man.pop(key)
             for key in ("cached", "cache_key"):
                 man["dynamics"].pop(key, None)
         assert alone == together and together["status"] == "done"
-    # seeds 0 and 1 trained in one process: one population
+    # seeds 0 and 1 trained in one process: one population, as their manifests say
+    assert read_manifest(tmp_path / "2", "pair", s0.run_id)["population"] == [0, 1]
     assert read_manifest(tmp_path / "2", "pair", s0.run_id)["pid"] == read_manifest(tmp_path / "2", "pair",
                                                                                      s1.run_id)["pid"]
 

@@ -52,9 +52,10 @@ def _atomic(path: Path, write) -> None:
 def check_writable(root: Path, suite: str) -> None:
     """:class:`StoreWriteError` unless every folder a run writes to can take a file: checked before
     training, so that a run never trains to the end and then loses its result."""
+    name = f".write-check-{os.getpid()}"  # one per process: concurrent workers must not delete each other's
     for folder in ("runs", "_manifests", "_samples", "_checkpoints"):
-        _atomic(Path(root) / suite / folder / ".write-check", lambda p: p.write_bytes(b""))
-        (Path(root) / suite / folder / ".write-check").unlink()
+        _atomic(Path(root) / suite / folder / name, lambda p: p.write_bytes(b""))
+        (Path(root) / suite / folder / name).unlink(missing_ok=True)
 
 
 def write_run(root: Path, suite: str, run_id: str, df: pd.DataFrame) -> Path:

@@ -248,3 +248,22 @@ def test_a_run_file_holding_another_runs_rows_is_damaged(tmp_path):
     shutil.copy(src, copy)
     with pytest.raises(DamagedRun, match=f"holds rows of {rid}"):
         read_run(copy)
+
+
+def _check_writable_many(root: str) -> int:
+    from ocean_bench.store import check_writable
+
+    for _ in range(200):
+        check_writable(Path(root), "race")
+    return 0
+
+
+def test_concurrent_writability_checks_do_not_trip_each_other(tmp_path):
+    """Two worker processes starting their populations at once each check the same folders; each
+    uses its own probe file, so neither deletes the other's (found as a FileNotFoundError)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as pool:
+        assert list(pool.map(_check_writable_many, [str(tmp_path)] * 4)) == [0, 0, 0, 0]
+    assert not any(p.name.startswith(".write-check") for p in (tmp_path / "race").rglob("*"))

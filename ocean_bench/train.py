@@ -207,19 +207,25 @@ def _write_failed(root: Path, spec: RunSpec, manifest: dict, exc: BaseException)
         pass  # the first error is the one to see; the manifest stays "running" (then "interrupted")
 
 
-def _save_checkpoint(path: Path, p: int, P: int, step: int, rows: list[dict], elapsed: float, agent, model,
-                     fake: ReplayBuffer, data_rng: SeedGenerators, timing: dict, u_max, failed: str | None) -> None:
-    """Seed p's own state (its slice of the population's): everything needed to continue bit-for-bit,
-    tensors and plain values only (weights_only loads). ``model`` None: a model-free run."""
-    blob = {"step": step, "rows": json.dumps(rows), "elapsed": elapsed, "timing": json.dumps(timing),
-            "agent": member_state(agent.state_dict(), p, P),
-            "ensemble": model.ensemble.state_dict() if model is not None else {},
-            "fake": member_state(fake.state_dict(), p, P), "data_rng": data_rng.get_state()[p],
-            "u_max": u_max if u_max is not None else torch.tensor(math.nan), "failed": json.dumps(failed)}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(blob, tmp)
-    os.replace(tmp, path)
+def _save_checkpoints(paths: list[Path], step: int, rows: list[list[dict]], elapsed: float, agent, model,
+                      fake: ReplayBuffer, data_rng: SeedGenerators, timing: dict, u_max,
+                      failed: list[str | None]) -> None:
+    """Every seed's own checkpoint (``paths[p]``: its slice of the population's state): everything
+    needed to continue bit-for-bit, tensors and plain values only (weights_only loads). The
+    population's state is taken once. ``model`` None: a model-free run."""
+    P = len(paths)
+    agent_state, fake_state, rng_states = agent.state_dict(), fake.state_dict(), data_rng.get_state()
+    ensemble = model.ensemble.state_dict() if model is not None else {}
+    u_max = u_max if u_max is not None else torch.tensor(math.nan)
+    for p, path in enumerate(paths):
+        blob = {"step": step, "rows": json.dumps(rows[p]), "elapsed": elapsed, "timing": json.dumps(timing),
+                "agent": member_state(agent_state, p, P), "ensemble": ensemble,
+                "fake": member_state(fake_state, p, P), "data_rng": rng_states[p], "u_max": u_max,
+                "failed": json.dumps(failed[p])}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+        torch.save(blob, tmp)
+        os.replace(tmp, path)
 
 
 def _load_checkpoint(path: Path, dev: str) -> dict | None:
@@ -367,12 +373,12 @@ def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path]) -> list[tuple
         agent.pretrain(real, data_rng)
     # u_max (Algorithm 1, line 3): from the trained model, once; a resumed run keeps the value it had
     # (the checkpoint's model may since have been changed by RAMBO's adversarial updates). Uses no RNG.
+    dataset_sa = (real.data["observations"][0, :real.capacity], real.data["actions"][0, :real.capacity])
     if not model_free:
         if states is not None and not bool(torch.isnan(states[0]["u_max"]).all()):
             strategy.u_max = states[0]["u_max"]
         else:
-            strategy.prepare(model, real.data["observations"][0, :real.capacity],
-                             real.data["actions"][0, :real.capacity])
+            strategy.prepare(model, *dataset_sa)
     resumed_from = first_step - 1
 
     envs = EnvPool(eval_env)
@@ -396,8 +402,7 @@ def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path]) -> list[tuple
         losses = agent.update(batch)
         if not model_free and agent.update_model(step, model, real, data_rng) and spec.rollout.refresh_u_max:
             # the model changed (RAMBO) and the run asks for u_max under the current model
-            strategy.prepare(model, real.data["observations"][0, :real.capacity],
-                             real.data["actions"][0, :real.capacity])
+            strategy.prepare(model, *dataset_sa)
         pop.add_losses(losses)
         if step % FINITE_CHECK_EVERY == 0:
             pop.check_finite(step)
@@ -411,11 +416,9 @@ def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path]) -> list[tuple
                       timing, elapsed_before + time.perf_counter() - t0)
             pop.reset()
             if ckpt_paths and not final and step % ckpt_every == 0:
-                u_max = strategy.u_max if strategy is not None else None
-                elapsed = elapsed_before + time.perf_counter() - t0
-                for p, path in enumerate(ckpt_paths):
-                    _save_checkpoint(path, p, P, step, pop.rows[p], elapsed, agent, model, fake, data_rng, timing,
-                                     u_max, pop.failed[p])
+                _save_checkpoints(ckpt_paths, step, pop.rows, elapsed_before + time.perf_counter() - t0, agent,
+                                  model, fake, data_rng, timing, strategy.u_max if strategy is not None else None,
+                                  pop.failed)
         report("train", step, spec.total_steps)
     envs.close()
     timing.update(setup_s=t_setup, total_s=elapsed_before + time.perf_counter() - t0)

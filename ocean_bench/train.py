@@ -29,6 +29,7 @@ import torch
 import ocean_bench
 from ocean_bench import OceanBenchError
 from ocean_bench.agents import make_agent
+from ocean_bench.allocator import keep_freed_memory
 from ocean_bench.buffer import ReplayBuffer
 from ocean_bench.config import (
     AGENT_RESOLVED,
@@ -168,6 +169,7 @@ def run_population(specs: list[RunSpec], results_root: Path,
     if len({population_key(s) for s in specs}) != 1 or len({s.seed for s in specs}) != len(specs):
         raise OceanBenchError("a population is seeds of one cell: the specs must differ in their seed only")
     check_writable(results_root, specs[0].suite)
+    keep_freed_memory()  # rollouts' large temporaries are reused, not mapped anew at every model step
     manifests = {}
     for spec in specs:
         manifests[spec.run_id] = base_manifest(spec) | {"pid": os.getpid(), "population": [s.seed for s in specs]}

@@ -388,6 +388,8 @@ def regress(
     results: Path = typer.Option(Path("results")),
     profile: str = typer.Option(None),
     seeds: str = typer.Option(None),
+    only: list[str] = typer.Option(None, help="Judge only runs matching key=value (task=, algo=, rollout=...); "
+                                              "with --update-baseline: the baseline of those runs."),
     abs_floor: float = typer.Option(2.0, help="Smallest tolerance, in normalized score points."),
     alpha: float = typer.Option(0.05, help="Two-sided level of the Welch interval on the difference of means."),
     junit: Path = typer.Option(None, help="Also write a JUnit XML report here."),
@@ -405,7 +407,9 @@ def regress(
     try:
         check_range("--abs-floor", abs_floor, ">= 0")
         check_range("--alpha", alpha, "(0, 1)")
-        s, specs = _load(suite, profile, seeds, None)
+        s, specs = _load(suite, profile, seeds, only)
+        if not specs:
+            raise OceanBenchError(f"suite {s.name}: no run matches --only {' '.join(only)}")
         frames, missing, damaged = [], 0, []
         for sp in specs:
             f = run_path(results, sp.suite, sp.run_id)
@@ -427,9 +431,14 @@ def regress(
                                  f"cells"))
             return
         base = rg.read_baseline(baseline)
+        if only:  # judge the baseline's cells that --only selects
+            base = rg.baseline_cells(base, {rg.cell_of(sp) for sp in specs})
     except OceanBenchError as exc:
         _fail(exc)
     verdicts = rg.compare(base, current, abs_floor=abs_floor, alpha=alpha)
+    if not verdicts:
+        _fail(OceanBenchError(f"baseline {baseline} has no cell to judge" +
+                              (f" among the runs --only {' '.join(only)} selects" if only else "")))
     if junit is not None:
         try:
             _write_out(junit, "JUnit report", lambda: (junit.parent.mkdir(parents=True, exist_ok=True),

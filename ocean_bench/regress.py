@@ -53,6 +53,19 @@ def final_scores(results: pd.DataFrame) -> pd.DataFrame:
     return out.sort_values([*CELL, "seed"]).reset_index(drop=True)
 
 
+def cell_of(spec) -> tuple:
+    """The ``CELL`` key of a :class:`~ocean_bench.config.RunSpec`, as its result rows spell it."""
+    r = spec.rollout
+    return (spec.data.task, spec.agent.algo, spec.rollout_name, r.n, str(r.delta), str(r.u_T), r.selection,
+            r.estimator, float(r.lam), spec.profile)
+
+
+def baseline_cells(baseline: pd.DataFrame, cells: set[tuple]) -> pd.DataFrame:
+    """The rows of ``baseline`` whose cell is one of ``cells``."""
+    keep = [tuple(row) in cells for row in baseline[CELL].itertuples(index=False)]
+    return baseline[keep]
+
+
 def write_baseline(scores: pd.DataFrame, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")

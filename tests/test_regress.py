@@ -101,6 +101,8 @@ def _store(tmp_path, scores_by_rollout):
     res = tmp_path / "res"
     for sp in load_suite(str(suite)).specs:
         r = sp.rollout
+        if r.strategy not in scores_by_rollout:  # a suite only partly run
+            continue
         score = scores_by_rollout[r.strategy][sp.seed]
         df = pd.DataFrame([{"run_id": sp.run_id, "task": sp.data.task, "algo": sp.agent.algo, "rollout": r.strategy,
                             "n": r.n, "delta": str(r.delta), "u_T": str(r.u_T), "selection": r.selection,
@@ -143,3 +145,31 @@ def test_cli_usage_errors_exit_2(tmp_path):
     partial = runner.invoke(app, ["regress", str(suite), "--baseline", str(tmp_path / "x.parquet"),
                                   "--results", str(tmp_path / "empty"), "--update-baseline"])
     assert partial.exit_code == 2 and "run the suite first" in partial.output
+
+
+def test_cli_only_makes_and_judges_the_baseline_of_the_cells_it_selects(tmp_path):
+    """A suite partly run (only its mbpo cell): the baseline of the finished cells is made with --only, and
+    regress judges the baseline's cells (with --only: those it selects)."""
+    suite, res = _store(tmp_path, {"mbpo": [10.0, 11.0, 12.0]})
+    base = tmp_path / "partial.parquet"
+    args = ["regress", str(suite), "--baseline", str(base), "--results", str(res)]
+    whole = runner.invoke(app, [*args, "--update-baseline"])
+    assert whole.exit_code == 2 and "3 of 6 runs" in whole.output
+    up = runner.invoke(app, [*args, "--update-baseline", "--only", "rollout=mbpo"])
+    assert up.exit_code == 0 and "3 runs in 1 cells" in up.output, up.output
+    assert set(pd.read_parquet(base)["rollout"]) == {"mbpo"}
+    for extra in ([], ["--only", "rollout=mbpo"]):
+        out = runner.invoke(app, [*args, *extra])
+        assert out.exit_code == 0 and "1 of 1 cells within tolerance" in out.output, out.output
+    none = runner.invoke(app, [*args, "--only", "rollout=ocean"])  # no baseline cell selected: nothing to judge
+    assert none.exit_code == 2 and "has no cell to judge among the runs --only rollout=ocean" in none.output
+    nothing = runner.invoke(app, [*args, "--only", "rollout=greedy"])
+    assert nothing.exit_code == 2 and "no run matches --only rollout=greedy" in nothing.output
+
+
+def test_cell_of_a_spec_is_the_cell_of_its_result_rows(tmp_path):
+    suite, res = _store(tmp_path, {"mbpo": [1.0] * 3, "ocean": [2.0] * 3})
+    scores = rg.final_scores(pd.concat([pd.read_parquet(f) for f in sorted((res / "reg" / "runs").glob("*.parquet"))]))
+    by_run = {row.run_id: tuple(getattr(row, c) for c in rg.CELL) for row in scores.itertuples()}
+    for sp in load_suite(str(suite)).specs:
+        assert rg.cell_of(sp) == by_run[sp.run_id]

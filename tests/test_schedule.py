@@ -200,7 +200,13 @@ def test_populations_are_a_cells_seeds_in_chunks_of_k_capped_by_max_population(t
                                                  mbpo[3:]]
 
 
-def test_dry_run_shows_the_populations(tmp_path):
+def test_dry_run_shows_the_populations(tmp_path, monkeypatch):
+    import collections
+
+    from ocean_bench import estimate
+
+    # the grouping is under test, not the rates: measuring them at P = 5, 2 and 1 took ~45 s
+    monkeypatch.setattr(estimate, "measured_rates", lambda *a, **k: collections.defaultdict(lambda: 100.0))
     path, _ = _cells(tmp_path)
     lines = {}
     for k in (None, "2", "1"):

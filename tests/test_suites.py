@@ -160,7 +160,7 @@ def test_bench_prints_the_throughput_table():
     from ocean_bench.estimate import measured_rates
 
     measured_rates.cache_clear()
-    res = CliRunner().invoke(app, ["bench", "--seconds", "0.05"])
+    res = CliRunner().invoke(app, ["bench", "--seconds", "0.05", "--population", "2"])  # P = 8: ~40 s
     assert res.exit_code == 0, res.output
     assert "SAC update" in res.output and "OfflineRL-Kit" in res.output
     assert all(v > 0 for v in measured_rates("cpu", 0.05).values())

@@ -56,7 +56,7 @@ def run_single(
     algo: str = typer.Option("mopo", help="Base algorithm."),
     rollout: str = typer.Option("mbpo", help="Rollout strategy: mbpo | ocean | noise | truncation."),
     seed: int = typer.Option(0),
-    profile: str = typer.Option("smoke", help="paper | mini | smoke | ci | test."),
+    profile: str = typer.Option("smoke", help="paper | mini | evidence | smoke | ci | test."),
     source: str = typer.Option("builtin", help="Data source."),
     delta: str = typer.Option("0.5", help="Exploration noise std delta, or 'random'."),
     u_t: str = typer.Option("mean", "--u-t", help="State-evaluation threshold u_T, or 'mean'."),
@@ -145,7 +145,8 @@ def _load(suite: str, profile: str | None, seeds: str | None, only: list[str] | 
 @run_app.command("suite")
 def run_suite(
     suite: str = typer.Argument(..., help="Suite name (suites/<name>.toml) or a path to a suite file."),
-    profile: str = typer.Option(None, help="Override the suite's profile: paper | mini | smoke | ci | test."),
+    profile: str = typer.Option(None, help="Override the suite's profile: paper | mini | evidence | smoke | ci | "
+                                           "test."),
     seeds: str = typer.Option(None, help="N (seeds 0..N-1) or a comma list, instead of the suite's."),
     only: list[str] = typer.Option(None, help="Keep runs matching key=value (task=, algo=, rollout=, seed=...)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the matrix and the estimated cost; run nothing."),

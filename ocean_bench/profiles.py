@@ -27,6 +27,15 @@ PROFILES: dict[str, dict[str, dict]] = {
              "data": {"size": 200_000}, "dynamics": {"max_epochs": 30},
              "agent": {"rollout_batch_size": 10_000, "bc_epochs": 10, "adv_steps": 250,
                        "actor_lr_schedule": "constant"}},
+    # the evidence suite (suites/evidence.toml, issue 20): mini's agent scale, but the dynamics model trained
+    # to convergence as the paper's is (until its holdout error stops improving): under mini's cap of 30
+    # epochs every model of the three evidence tasks was still improving (walker2d-medium-replay 1.5% an
+    # epoch), and MOPO on halfcheetah-medium then drove its Q to ~200 while its real score fell to ~0
+    # (data: 27.8); 10 final episodes
+    "evidence": {"run": {"total_steps": 50_000, "eval_every": 5_000, "eval_episodes": 5, "final_eval_episodes": 10},
+                 "data": {"size": 200_000}, "dynamics": {},
+                 "agent": {"rollout_batch_size": 10_000, "bc_epochs": 10, "adv_steps": 250,
+                           "actor_lr_schedule": "constant"}},
     # plumbing check: everything runs end to end in well under two minutes
     "smoke": {"run": {"total_steps": 2_000, "eval_every": 1_000, "eval_episodes": 2, "final_eval_episodes": 3},
               "data": {"size": 20_000}, "dynamics": {"max_epochs": 5},

@@ -3,7 +3,7 @@
 A suite file::
 
     description = "MOPO vs MOPO+OCEAN (paper Table 1)"
-    profile = "paper"            # paper | mini | smoke | ci; `--profile` overrides
+    profile = "paper"            # paper | mini | evidence | smoke | ci | test; `--profile` overrides
     seeds = 8                    # an int n (seeds 0..n-1) or a list
 
     [defaults.rollout]           # settings for every run: [defaults.<section>] or run-level keys

@@ -348,7 +348,9 @@ def test_rollout_options_are_refused_for_model_free_algorithms(change):
 
 
 def test_profiles_give_model_free_specs_none_of_the_model_loop_fields():
-    for profile in ("paper", "mini", "smoke", "ci", "test"):
+    from ocean_bench.profiles import PROFILES
+
+    for profile in PROFILES:
         for algo in ("cql", "td3bc", "iql"):
             spec = apply_profile(RunSpec(agent=AgentConfig(algo=algo)), profile)
             assert spec.agent.rollout_freq is None and spec.rollout_name == "none"

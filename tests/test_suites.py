@@ -82,16 +82,17 @@ def test_paper_suites_expand_to_the_published_protocol():
 
 def test_evidence_suite_is_the_papers_defaults_untuned():
     """Issue 20: MOPO and MOPO+OCEAN at the paper's OCEAN defaults and OfflineRL-Kit's per-task MOPO
-    settings, on built-in data, 5 seeds, under `mini`; nothing in the suite file tunes them."""
+    settings, on built-in data, 5 seeds, under `evidence`; nothing in the suite file tunes them."""
     from ocean_bench.config import RolloutConfig
     from ocean_bench.train import resolved_settings
 
     ev = load_suite("evidence")
     tasks = {"halfcheetah-medium-v2": (5, 0.5), "hopper-medium-v2": (5, 5.0), "walker2d-medium-replay-v2": (1, 2.5)}
-    assert len(ev.specs) == 3 * 2 * 5 and ev.seeds == tuple(range(5)) and ev.profile == "mini"
+    assert len(ev.specs) == 3 * 2 * 5 and ev.seeds == tuple(range(5)) and ev.profile == "evidence"
     assert {(sp.data.task, sp.rollout.strategy) for sp in ev.specs} == {(t, r) for t in tasks for r in ("mbpo", "ocean")}
     for sp in ev.specs:
         assert sp.agent.algo == "mopo" and sp.data.source == "builtin" and sp.total_steps == 50_000
+        assert sp.dynamics.max_epochs is None  # trained until its holdout error stops improving, as the paper
         assert sp.rollout == RolloutConfig(strategy=sp.rollout.strategy)  # n 10, delta 0.5, u_T mean, min, lambda 1
         r = sp.rollout
         assert (r.n, r.delta, r.u_T, r.selection, r.lam) == (10, 0.5, "mean", "min", 1.0)

@@ -179,3 +179,45 @@ def test_model_step_samples_with_the_given_noise_row_by_row(cfg):
     whole = DynamicsModel(ens, termination_fn("hopper")).step(obs, act, member, ("max_aleatoric",), noise)
     assert torch.equal(whole.next_obs, st.next_obs)
     assert torch.equal(whole.uncertainty["max_aleatoric"], st.uncertainty["max_aleatoric"])
+
+
+def test_an_interrupted_training_resumes_from_its_checkpoint_to_the_same_model(tmp_path, monkeypatch):
+    """Killed after its epoch-4 checkpoint (at epoch 5), the training resumes at epoch 5 and ends with the
+    model and record an uninterrupted training gives, bit for bit; an unreadable checkpoint starts over."""
+    from ocean_bench.dynamics import train as dyn_train
+
+    monkeypatch.setattr(dyn_train, "CHECKPOINT_EPOCHS", 2)
+    ds = _linear_dataset(n=600)
+    cfg = DynamicsConfig(**{**SMALL.__dict__, "max_epochs": 9, "patience": 100})
+    whole, whole_rec = train_ensemble(ds, cfg, 0, 3, 2)
+
+    class Killed(Exception):
+        pass
+
+    def kill_at_5(epoch, _mse):
+        if epoch == 5:
+            raise Killed
+
+    ckpt = tmp_path / "m.partial.pt"
+    with pytest.raises(Killed):
+        train_ensemble(ds, cfg, 0, 3, 2, progress=kill_at_5, checkpoint=ckpt)
+    assert ckpt.exists()
+    epochs = []
+    resumed, resumed_rec = train_ensemble(ds, cfg, 0, 3, 2, progress=lambda e, m: epochs.append(e), checkpoint=ckpt)
+    assert epochs == [5, 6, 7, 8, 9]  # from the epoch-4 checkpoint
+    assert resumed_rec == whole_rec
+    for k, v in whole.state_dict().items():
+        assert torch.equal(resumed.state_dict()[k], v), k
+
+    ckpt.write_bytes(b"torn")
+    again, again_rec = train_ensemble(ds, cfg, 0, 3, 2, checkpoint=ckpt)
+    assert again_rec == whole_rec and (tmp_path / "m.partial.pt.unreadable").exists()
+
+
+def test_get_ensemble_removes_its_checkpoint_once_the_model_is_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path))
+    ds = _linear_dataset(n=400)
+    cfg = DynamicsConfig(**{**SMALL.__dict__, "max_epochs": 6, "patience": 100})
+    get_ensemble(ds, cfg, 0, 3, 2)
+    files = sorted(p.name for p in (tmp_path / "dynamics").iterdir() if not p.name.endswith(".lock"))
+    assert len(files) == 1 and files[0].endswith(".pt") and ".partial" not in files[0]

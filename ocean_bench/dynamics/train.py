@@ -76,13 +76,21 @@ def member_indices(train_idx: torch.Tensor, num_members: int, bootstrap: bool,
     return train_idx[torch.randint(n, (num_members, n), generator=generator).to(train_idx.device)]
 
 
+#: epochs between two saves of an unfinished training (``train_ensemble``'s ``checkpoint``)
+CHECKPOINT_EPOCHS = 5
+
+
 def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, act_dim: int,
-                   device: str = "cpu", progress=None) -> tuple[EnsembleDynamics, dict]:
+                   device: str = "cpu", progress=None, checkpoint: Path | None = None) -> tuple[EnsembleDynamics, dict]:
     """Train until no member improves its holdout MSE by >1% for ``cfg.patience`` epochs
     (or ``cfg.max_epochs``). Each member keeps its best snapshot; the elites are the
     ``cfg.num_elites`` members with the lowest holdout MSE. With ``cfg.bootstrap`` each member trains
     on its own resample (with replacement, drawn once) of the training set, in a new order every
-    epoch (OfflineRL-Kit); else on the whole set. Returns (model, training record)."""
+    epoch (OfflineRL-Kit); else on the whole set. Returns (model, training record).
+
+    ``checkpoint``: a file that the unfinished training is saved to every ``CHECKPOINT_EPOCHS`` epochs
+    and resumed from (to the same numbers as an uninterrupted training); an unreadable one is moved
+    aside and training starts over. The caller deletes it once the model is stored."""
     cfg = resolve_dynamics(cfg)
     gen = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
@@ -102,6 +110,14 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
     epochs_since, epoch, steps = 0, 0, 0
     n_train = len(train_idx)
     member_idx = member_indices(train_idx, E, cfg.bootstrap, gen)
+    if checkpoint is not None and checkpoint.exists():
+        saved = read_cache(checkpoint, lambda p: torch.load(p, map_location=device, weights_only=True), rebuild=True)
+        if saved is not None:
+            model.load_state_dict(saved["model"])
+            opt.load_state_dict(saved["opt"])
+            best, best_state = saved["best"], saved["best_state"]
+            epochs_since, epoch, steps = saved["epochs_since"], saved["epoch"], saved["steps"]
+            gen.set_state(saved["generator"])
     while True:
         order = torch.stack([member_idx[i, torch.randperm(n_train, generator=gen).to(device)] for i in range(E)])
         for b in range(0, n_train, bs):
@@ -124,6 +140,11 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
             progress(epoch, float(mse.mean()))
         if epochs_since >= cfg.patience or (cfg.max_epochs is not None and epoch >= cfg.max_epochs):
             break
+        if checkpoint is not None and epoch % CHECKPOINT_EPOCHS == 0:
+            tmp = checkpoint.with_name(checkpoint.name + f".tmp{os.getpid()}")
+            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "best": best, "best_state": best_state,
+                        "epochs_since": epochs_since, "epoch": epoch, "steps": steps, "generator": gen.get_state()}, tmp)
+            os.replace(tmp, checkpoint)
     # restore each member's best snapshot; the shared logvar bounds and scaler stay as trained
     state = model.state_dict()
     for name, value in best_state.items():
@@ -172,11 +193,14 @@ def get_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, act_
             if cached is not None:
                 cached[1]["cached"] = True
                 return cached
-        model, record = train_ensemble(ds, cfg, seed, obs_dim, act_dim, device, progress)
+        partial = path.with_name(path.stem + ".partial.pt")  # an interrupted training resumes from it
+        model, record = train_ensemble(ds, cfg, seed, obs_dim, act_dim, device, progress, checkpoint=partial)
         if not all(math.isfinite(v) for v in record["holdout_mse"]):
+            partial.unlink(missing_ok=True)
             raise OceanBenchError(f"the dynamics model of {ds.task} has a non-finite holdout error "
                                   f"({record['holdout_mse']}); not cached: check the dataset")
         save_ensemble(model, record, path)
+        partial.unlink(missing_ok=True)
     record["cached"] = False
     record["cache_key"] = key
     return model, record

@@ -98,7 +98,7 @@ runner = CliRunner()
     (["--algo", "dqn"], "valid: mopo"),
     (["--rollout", "greedy"], "mbpo, ocean, noise, truncation"),
     (["--delta", "big"], "--delta"),
-    (["--profile", "huge"], "paper, mini, smoke"),
+    (["--profile", "huge"], "paper, mini, evidence, smoke"),
 ])
 def test_cli_bad_input_is_one_line_exit_2(args, needle, tmp_path):
     res = runner.invoke(app, ["run", "single", *args, "--results", str(tmp_path)])

@@ -6,8 +6,7 @@ glibc's malloc serves a block above its mmap threshold (adaptive, at most 32 MiB
 zero-filled page by page and unmapped again, step after step. Measured on this 2-core CPU (one
 MOPO+OCEAN refill, 5 seeds x 2,000 states, h = 5, n = 10, 1 thread): 0.9-1.8 million minor page
 faults and 1.6-3 s of kernel time per refill, against 0-16,000 faults and 0.01-0.11 s with
-:func:`keep_freed_memory`. Where
-memory goes changes no number: results are identical either way.
+:func:`keep_freed_memory`. Where memory comes from changes no number: results are identical.
 """
 
 from __future__ import annotations

@@ -89,7 +89,8 @@ def test_evidence_suite_is_the_papers_defaults_untuned():
     ev = load_suite("evidence")
     tasks = {"halfcheetah-medium-v2": (5, 0.5), "hopper-medium-v2": (5, 5.0), "walker2d-medium-replay-v2": (1, 2.5)}
     assert len(ev.specs) == 3 * 2 * 5 and ev.seeds == tuple(range(5)) and ev.profile == "evidence"
-    assert {(sp.data.task, sp.rollout.strategy) for sp in ev.specs} == {(t, r) for t in tasks for r in ("mbpo", "ocean")}
+    cells = {(sp.data.task, sp.rollout.strategy) for sp in ev.specs}
+    assert cells == {(t, r) for t in tasks for r in ("mbpo", "ocean")}
     for sp in ev.specs:
         assert sp.agent.algo == "mopo" and sp.data.source == "builtin" and sp.total_steps == 50_000
         assert sp.dynamics.max_epochs is None  # trained until its holdout error stops improving, as the paper

@@ -142,8 +142,9 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
             break
         if checkpoint is not None and epoch % CHECKPOINT_EPOCHS == 0:
             tmp = checkpoint.with_name(checkpoint.name + f".tmp{os.getpid()}")
-            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "best": best, "best_state": best_state,
-                        "epochs_since": epochs_since, "epoch": epoch, "steps": steps, "generator": gen.get_state()}, tmp)
+            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "best": best,
+                        "best_state": best_state, "epochs_since": epochs_since, "epoch": epoch, "steps": steps,
+                        "generator": gen.get_state()}, tmp)
             os.replace(tmp, checkpoint)
     # restore each member's best snapshot; the shared logvar bounds and scaler stay as trained
     state = model.state_dict()

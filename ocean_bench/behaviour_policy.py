@@ -29,7 +29,6 @@ import contextlib
 import fcntl
 import json
 import math
-import os
 import shutil
 import time
 from collections.abc import Callable
@@ -40,7 +39,7 @@ import mujoco
 import numpy as np
 import torch
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, torch_save_atomic, write_atomic
 from ocean_bench.agents.sac import SAC
 from ocean_bench.buffer import KEYS, ReplayBuffer
 from ocean_bench.config import AgentConfig
@@ -115,13 +114,6 @@ def _exclusive(path: Path):
             yield
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)
-
-
-def _atomic_save(obj, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
 
 
 def _env_state(env) -> dict:
@@ -237,7 +229,7 @@ def _train(cfg: BehaviourConfig, folder: Path, progress: ProgressFn) -> dict:
         if state_path.exists() and st.get("total_steps") != cfg.total_steps:
             # a budget at or below the current step ends the run here (export then calls it complete)
             st["total_steps"] = cfg.total_steps
-            _atomic_save(st, state_path)
+            torch_save_atomic(st, state_path)
         return {"step": step, "history": history, "dir": str(folder)}
 
     pool = EnvPool(eval_env_spec(task.name, "builtin"))  # the v5 env the built-in data come from
@@ -247,8 +239,9 @@ def _train(cfg: BehaviourConfig, folder: Path, progress: ProgressFn) -> dict:
     def checkpoint() -> None:
         nonlocal last_ckpt
         if step > last_ckpt:
-            _atomic_save(_buffer_rows(buf, last_ckpt, step), folder / "buffer" / f"rows_{last_ckpt:08d}_{step:08d}.pt")
-        _atomic_save({
+            chunk = folder / "buffer" / f"rows_{last_ckpt:08d}_{step:08d}.pt"
+            torch_save_atomic(_buffer_rows(buf, last_ckpt, step), chunk)
+        torch_save_atomic({
             "identity": json.dumps(cfg.identity(), sort_keys=True), "total_steps": cfg.total_steps,
             "layout": CHECKPOINT_LAYOUT, "agent": agent.state_dict(),
             "step": step, "episode": episode, "ep_ret": ep_ret, "ep_len": ep_len,
@@ -485,9 +478,7 @@ def export_behaviour(env: str, dest: Path | None = None, fraction: float = 1 / 3
                       for h in history],
         "versions": {"torch": torch.__version__, "mujoco": mujoco.__version__, "gymnasium": gymnasium.__version__},
     }
-    tmp = out / (RECORD + ".tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    os.replace(tmp, out / RECORD)
+    write_atomic(out / RECORD, lambda tmp: tmp.write_text(json.dumps(record, indent=1) + "\n"))
     return record
 
 

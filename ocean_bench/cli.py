@@ -302,6 +302,10 @@ def _run_with_progress(pops, results: Path, backend: str, workers: int, address:
             return run_local(pops, results, workers=workers, threads=threads, on_event=on_event, poll=poll)
         except OceanBenchError as exc:
             _fail(exc)
+        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (the local backend turns it into this)
+            print(f"interrupted: {counts['done']} runs finished and kept; `run suite` again resumes the rest "
+                  "from their checkpoints", file=sys.stderr, flush=True)
+            raise typer.Exit(130) from None
 
 
 def _print_matrix(s, specs, pops: list[list]) -> None:

@@ -23,7 +23,6 @@ already regressed), which fails the check too.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,7 +30,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, write_atomic
 
 CELL = ["task", "algo", "rollout", "n", "delta", "u_T", "selection", "estimator", "lam", "profile"]
 BASELINE_COLUMNS = [*CELL, "seed", "config_hash", "run_id", "score", "frac_explored"]
@@ -67,10 +66,7 @@ def baseline_cells(baseline: pd.DataFrame, cells: set[tuple]) -> pd.DataFrame:
 
 
 def write_baseline(scores: pd.DataFrame, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    scores[BASELINE_COLUMNS].to_parquet(tmp, index=False)
-    os.replace(tmp, path)
+    write_atomic(path, lambda tmp: scores[BASELINE_COLUMNS].to_parquet(tmp, index=False))
 
 
 def read_baseline(path: Path) -> pd.DataFrame:

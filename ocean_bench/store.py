@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, write_atomic
 
 
 class DamagedRun(OceanBenchError):
@@ -37,16 +37,10 @@ class StoreWriteError(OceanBenchError):
 
 
 def _atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write(tmp)
-        os.replace(tmp, path)
+        write_atomic(path, write)
     except OSError as exc:
         raise StoreWriteError(f"cannot write {path} ({exc.strerror or type(exc).__name__})") from None
-    finally:
-        if tmp.is_file():
-            tmp.unlink()
 
 
 def check_writable(root: Path, suite: str) -> None:

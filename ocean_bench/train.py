@@ -27,7 +27,7 @@ import pandas as pd
 import torch
 
 import ocean_bench
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, torch_save_atomic
 from ocean_bench.agents import make_agent
 from ocean_bench.allocator import keep_freed_memory
 from ocean_bench.buffer import ReplayBuffer
@@ -224,10 +224,7 @@ def _save_checkpoints(paths: list[Path], step: int, rows: list[list[dict]], elap
                 "agent": member_state(agent_state, p, P), "ensemble": ensemble,
                 "fake": member_state(fake_state, p, P), "data_rng": rng_states[p], "u_max": u_max,
                 "failed": json.dumps(failed[p])}
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
+        torch_save_atomic(blob, path)
 
 
 def _load_checkpoint(path: Path, dev: str) -> dict | None:

@@ -147,6 +147,12 @@ def test_cli_usage_errors_exit_2(tmp_path):
     assert partial.exit_code == 2 and "run the suite first" in partial.output
 
 
+def _flat(result) -> str:
+    """The CLI's output with rich's line wrapping undone (it wraps at the terminal's width, and a long
+    tmp_path moves the breaks)."""
+    return " ".join(result.output.split())
+
+
 def test_cli_only_makes_and_judges_the_baseline_of_the_cells_it_selects(tmp_path):
     """A suite partly run (only its mbpo cell): the baseline of the finished cells is made with --only, and
     regress judges the baseline's cells (with --only: those it selects)."""
@@ -154,17 +160,17 @@ def test_cli_only_makes_and_judges_the_baseline_of_the_cells_it_selects(tmp_path
     base = tmp_path / "partial.parquet"
     args = ["regress", str(suite), "--baseline", str(base), "--results", str(res)]
     whole = runner.invoke(app, [*args, "--update-baseline"])
-    assert whole.exit_code == 2 and "3 of 6 runs" in whole.output
+    assert whole.exit_code == 2 and "3 of 6 runs" in _flat(whole)
     up = runner.invoke(app, [*args, "--update-baseline", "--only", "rollout=mbpo"])
-    assert up.exit_code == 0 and "3 runs in 1 cells" in up.output, up.output
+    assert up.exit_code == 0 and "3 runs in 1 cells" in _flat(up), up.output
     assert set(pd.read_parquet(base)["rollout"]) == {"mbpo"}
     for extra in ([], ["--only", "rollout=mbpo"]):
         out = runner.invoke(app, [*args, *extra])
-        assert out.exit_code == 0 and "1 of 1 cells within tolerance" in out.output, out.output
+        assert out.exit_code == 0 and "1 of 1 cells within tolerance" in _flat(out), out.output
     none = runner.invoke(app, [*args, "--only", "rollout=ocean"])  # no baseline cell selected: nothing to judge
-    assert none.exit_code == 2 and "has no cell to judge among the runs --only rollout=ocean" in none.output
+    assert none.exit_code == 2 and "has no cell to judge among the runs --only rollout=ocean" in _flat(none)
     nothing = runner.invoke(app, [*args, "--only", "rollout=greedy"])
-    assert nothing.exit_code == 2 and "no run matches --only rollout=greedy" in nothing.output
+    assert nothing.exit_code == 2 and "no run matches --only rollout=greedy" in _flat(nothing)
 
 
 def test_cell_of_a_spec_is_the_cell_of_its_result_rows(tmp_path):

@@ -148,6 +148,33 @@ def test_a_killed_worker_fails_only_its_run(tmp_path):
     assert run_state(res, second).state == "done"
 
 
+@pytest.mark.slow
+def test_sigterm_stops_the_workers_with_the_suite_and_a_rerun_resumes(tmp_path):
+    """``kill <pid>`` of ``run suite`` (SIGTERM: what nohup'd jobs get) must not leave its workers training
+    on, orphaned; the interrupted run resumes."""
+    suite = _suite(tmp_path, ["mbpo"])
+    res = tmp_path / "res"
+    (spec,) = load_suite(str(suite)).specs
+    proc = subprocess.Popen(_cli("run", "suite", str(suite), "--results", str(res)), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    manifest = res / "sched" / "_manifests" / f"{spec.run_id}.json"
+    deadline = time.time() + 120
+    while time.time() < deadline and not manifest.exists():
+        time.sleep(0.1)
+    worker = json.loads(manifest.read_text())["pid"]
+    os.kill(proc.pid, signal.SIGTERM)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in out and "Traceback" not in out, out
+    deadline = time.time() + 10
+    while Path(f"/proc/{worker}").exists() and time.time() < deadline:
+        time.sleep(0.1)
+    assert not Path(f"/proc/{worker}").exists(), "the worker outlived the suite"
+    assert run_state(res, spec).state == "interrupted"
+    again = subprocess.run(_cli("run", "suite", str(suite), "--results", str(res)), capture_output=True, text=True,
+                           timeout=300)
+    assert again.returncode == 0 and run_state(res, spec).state == "done", again.stdout + again.stderr
+
+
 # -- populations ---------------------------------------------------------------------------------------
 CELLS = """
 profile = "test"

@@ -11,13 +11,12 @@ snapshots (:mod:`ocean_bench.data.policy_data`); medium-expert is medium + exper
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, write_atomic
 from ocean_bench.data.dataset import Dataset, cache_dir, read_cache
 from ocean_bench.data.tasks import BUILTIN_KINDS, get_task
 from ocean_bench.locks import file_lock
@@ -131,10 +130,7 @@ def record_fingerprint(path: Path, ds: Dataset) -> dict:
              "normalized": round(float(scores.mean()), 2), "versions": _versions()}
     rec = {**recorded_fingerprints(), path.name: entry}
     out = behaviour_dir() / FINGERPRINTS
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps(dict(sorted(rec.items())), indent=1) + "\n")
-    os.replace(tmp, out)
+    write_atomic(out, lambda tmp: tmp.write_text(json.dumps(dict(sorted(rec.items())), indent=1) + "\n"))
     return entry
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, write_atomic
 
 FIELDS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
 
@@ -117,11 +117,11 @@ class Dataset:
 
     def save_npz(self, path: Path) -> None:
         """Write the fields and their fingerprint atomically (temp file, then rename)."""
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-        with open(tmp, "wb") as fh:
-            np.savez(fh, fingerprint=np.array(self.fingerprint), **{name: getattr(self, name) for name in FIELDS})
-        os.replace(tmp, path)
+        def write(tmp: Path) -> None:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, fingerprint=np.array(self.fingerprint), **{name: getattr(self, name) for name in FIELDS})
+
+        write_atomic(path, write)
 
     @classmethod
     def load_npz(cls, path: Path, task: str, source: str) -> Dataset:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, torch_save_atomic
 from ocean_bench.nn import EnsembleTanhGaussianActor, TanhGaussianActor
 
 FORMAT = "ocean-bench-actor-v1"
@@ -74,10 +74,7 @@ def actor_from_state(state: dict) -> TanhGaussianActor:
 
 def save_snapshot(state: dict, path: Path) -> None:
     """Write atomically (temp file, then rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    torch_save_atomic(state, path)
 
 
 def load_snapshot(path: Path) -> dict:

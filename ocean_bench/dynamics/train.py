@@ -5,13 +5,12 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 from dataclasses import asdict
 from pathlib import Path
 
 import torch
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, torch_save_atomic
 from ocean_bench.config import DynamicsConfig, drop_unchanged, resolve_dynamics
 from ocean_bench.data.dataset import Dataset, cache_dir, read_cache
 from ocean_bench.dynamics.ensemble import EnsembleDynamics
@@ -141,7 +140,7 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
         if epochs_since >= cfg.patience or (cfg.max_epochs is not None and epoch >= cfg.max_epochs):
             break
         if checkpoint is not None and epoch % CHECKPOINT_EPOCHS == 0:
-            _save_atomic({"model": model.state_dict(), "opt": opt.state_dict(), "best": best,
+            torch_save_atomic({"model": model.state_dict(), "opt": opt.state_dict(), "best": best,
                           "best_state": best_state, "epochs_since": epochs_since, "epoch": epoch, "steps": steps,
                           "generator": gen.get_state()}, checkpoint)
     # restore each member's best snapshot; the shared logvar bounds and scaler stay as trained
@@ -165,16 +164,8 @@ def dynamics_cache_key(fingerprint: str, cfg: DynamicsConfig, seed: int) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def _save_atomic(obj, path: Path) -> None:
-    """torch.save to a temporary file, then renamed: a reader sees the old file or the whole new one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 def save_ensemble(model: EnsembleDynamics, record: dict, path: Path) -> None:
-    _save_atomic({"state_dict": model.state_dict(), "record": json.dumps(record)}, path)
+    torch_save_atomic({"state_dict": model.state_dict(), "record": json.dumps(record)}, path)
 
 
 def load_ensemble(path: Path, obs_dim: int, act_dim: int, cfg: DynamicsConfig,

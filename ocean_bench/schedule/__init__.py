@@ -13,7 +13,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, write_atomic
 from ocean_bench.config import RunSpec, population_key
 from ocean_bench.store import DamagedRun, read_manifest, read_run, run_path, write_manifest
 
@@ -95,9 +95,8 @@ class ProgressWriter:
         if now - self.last < self.interval and done != total:
             return
         self.last = now
-        tmp = self.path.with_name(f".{self.path.name}.tmp{os.getpid()}")
-        tmp.write_text(json.dumps({"phase": phase, "done": done, "total": total, "time": time.time()}))
-        os.replace(tmp, self.path)
+        line = json.dumps({"phase": phase, "done": done, "total": total, "time": time.time()})
+        write_atomic(self.path, lambda tmp: tmp.write_text(line))
 
 
 def read_progress(root: Path, spec: RunSpec) -> dict | None:

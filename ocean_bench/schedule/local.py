@@ -3,8 +3,11 @@ torch threads split among them."""
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
+import signal
+import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -16,6 +19,31 @@ from ocean_bench.schedule import execute_population, mark_failed, run_state
 
 def threads_per_worker(workers: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+
+def _sigterm_as_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+@contextlib.contextmanager
+def _workers_stop_with_us(pool: ProcessPoolExecutor):
+    """While the block runs, SIGTERM interrupts this process like Ctrl-C; on any interruption the pool's
+    workers are terminated (they would otherwise train on, orphaned, holding their runs' locks) and the
+    pool is shut down without waiting. What they had checkpointed resumes on the next ``run suite``."""
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt) if main else None
+    try:
+        with pool:
+            try:
+                yield pool
+            except BaseException:
+                for proc in list((pool._processes or {}).values()):  # no public API before Python 3.14
+                    proc.terminate()
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def run_local(populations: list[list[RunSpec]], root: Path, workers: int = 1, threads: int | None = None,
@@ -41,7 +69,7 @@ def run_local(populations: list[list[RunSpec]], root: Path, workers: int = 1, th
         in_flight: dict = {}
         lost: list[RunSpec] = []  # members of the populations in flight when the pool broke
         broken = False
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        with _workers_stop_with_us(ProcessPoolExecutor(max_workers=workers, mp_context=ctx)) as pool:
             while queue or in_flight:
                 # keep exactly `workers` populations in flight, so "start" means a worker has taken them
                 while queue and len(in_flight) < workers and not broken:

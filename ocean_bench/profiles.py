@@ -27,13 +27,15 @@ PROFILES: dict[str, dict[str, dict]] = {
              "data": {"size": 200_000}, "dynamics": {"max_epochs": 30},
              "agent": {"rollout_batch_size": 10_000, "bc_epochs": 10, "adv_steps": 250,
                        "actor_lr_schedule": "constant"}},
-    # the evidence suite (suites/evidence.toml, issue 20): mini's agent scale, but the dynamics model trained
-    # to convergence as the paper's is (until its holdout error stops improving): under mini's cap of 30
-    # epochs every model of the three evidence tasks was still improving (walker2d-medium-replay 1.5% an
-    # epoch), and MOPO on halfcheetah-medium then drove its Q to ~200 while its real score fell to ~0
-    # (data: 27.8); 10 final episodes
+    # the evidence suite (suites/evidence.toml, issue 20): mini's agent scale with the dynamics model trained
+    # 5x longer: under mini's cap of 30 epochs every model of the three evidence tasks was still improving,
+    # and MOPO on halfcheetah-medium then drove its Q to ~200 while its real score fell to ~0 (data: 27.8).
+    # Trained to convergence as the paper's (until no member improves by 1% for 5 epochs), hopper-medium's
+    # model was still improving by ~1% an epoch at epoch 140 (109k gradient steps, 47 min at 2 threads):
+    # more than this CPU affords per task. 150 epochs (117k steps on 200k transitions) is the cap; 10 final
+    # episodes
     "evidence": {"run": {"total_steps": 50_000, "eval_every": 5_000, "eval_episodes": 5, "final_eval_episodes": 10},
-                 "data": {"size": 200_000}, "dynamics": {},
+                 "data": {"size": 200_000}, "dynamics": {"max_epochs": 150},
                  "agent": {"rollout_batch_size": 10_000, "bc_epochs": 10, "adv_steps": 250,
                            "actor_lr_schedule": "constant"}},
     # plumbing check: everything runs end to end in well under two minutes

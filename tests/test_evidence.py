@@ -1,24 +1,28 @@
 """The committed evidence (issue 20): ``results/evidence/`` holds finished runs of ``suites/evidence.toml``
 as the code expands it now, ``baselines/evidence.parquet`` is exactly their final scores, and
-``reports/evidence/`` is their rendering. (The suite may be only partly run: these check the runs
-that are there; the README says which cells are.)"""
+``reports/evidence/`` is their rendering, and ``results/evidence/_dynamics/`` holds exactly the dynamics
+models they used (so that a later session continues the suite with the same model). (The suite may be
+only partly run: these check the runs that are there; the README says which cells are.)"""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pandas as pd
 import pytest
+import torch
 
 from ocean_bench import regress as rg
 from ocean_bench.report import write_report
 from ocean_bench.schedule import run_state
-from ocean_bench.store import read_run
+from ocean_bench.store import read_manifest, read_run
 from ocean_bench.suites import load_suite
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "results"
 RUNS = sorted((RESULTS / "evidence" / "runs").glob("*.parquet"))
+MODELS = sorted((RESULTS / "evidence" / "_dynamics").glob("*.pt"))
 
 # until the first evidence runs are committed (issue 20) there is nothing to check; the skip shows in -ra
 pytestmark = pytest.mark.skipif(not RUNS, reason="no evidence runs committed yet (results/evidence/runs/)")
@@ -51,3 +55,15 @@ def test_committed_evidence_report_is_the_rendering_of_the_committed_runs(tmp_pa
             f"reports/evidence/{name} is not the rendering of results/evidence: `ocean-bench report evidence`")
     figures = {p.name for p in (tmp_path / "evidence" / "figures").glob("*.png")}
     assert figures and figures == {p.name for p in (committed / "figures").glob("*.png")}
+
+
+def test_committed_dynamics_models_are_the_ones_the_committed_runs_used():
+    specs = {sp.run_id: sp for sp in load_suite("evidence").specs}
+    used: dict[str, set[str]] = {}  # file name in the cache -> the holdout errors the runs' manifests record
+    for f in RUNS:
+        dyn = read_manifest(RESULTS, "evidence", f.stem)["dynamics"]
+        used.setdefault(f"{specs[f.stem].data.task}-{dyn['cache_key']}.pt", set()).add(json.dumps(dyn["holdout_mse"]))
+    assert {m.name for m in MODELS} == set(used), "results/evidence/_dynamics/ must hold each task's model, no other"
+    for m in MODELS:
+        record = json.loads(torch.load(m, weights_only=True)["record"])
+        assert used[m.name] == {json.dumps(record["holdout_mse"])}, f"{m.name} is not the model the runs used"

@@ -93,7 +93,7 @@ def test_evidence_suite_is_the_papers_defaults_untuned():
     assert cells == {(t, r) for t in tasks for r in ("mbpo", "ocean")}
     for sp in ev.specs:
         assert sp.agent.algo == "mopo" and sp.data.source == "builtin" and sp.total_steps == 50_000
-        assert sp.dynamics.max_epochs is None  # trained until its holdout error stops improving, as the paper
+        assert sp.dynamics.max_epochs == 150  # 5x mini's 30; the paper's (until no improvement) costs too much here
         assert sp.rollout == RolloutConfig(strategy=sp.rollout.strategy)  # n 10, delta 0.5, u_T mean, min, lambda 1
         r = sp.rollout
         assert (r.n, r.delta, r.u_T, r.selection, r.lam) == (10, 0.5, "mean", "min", 1.0)

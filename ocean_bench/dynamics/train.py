@@ -141,8 +141,8 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
             break
         if checkpoint is not None and epoch % CHECKPOINT_EPOCHS == 0:
             torch_save_atomic({"model": model.state_dict(), "opt": opt.state_dict(), "best": best,
-                          "best_state": best_state, "epochs_since": epochs_since, "epoch": epoch, "steps": steps,
-                          "generator": gen.get_state()}, checkpoint)
+                               "best_state": best_state, "epochs_since": epochs_since, "epoch": epoch,
+                               "steps": steps, "generator": gen.get_state()}, checkpoint)
     # restore each member's best snapshot; the shared logvar bounds and scaler stay as trained
     state = model.state_dict()
     for name, value in best_state.items():

@@ -118,4 +118,8 @@ def test_every_shipped_builtin_set_has_a_recorded_fingerprint(monkeypatch):
     expected = {builtin_path(t).name for t in all_task_names()
                 if get_task(t).env in shipped_envs and builtin_missing(t) is None}
     assert {n for n in expected if n not in recorded} == set()
-    assert set(recorded) == expected  # no entry for snapshots that are no longer shipped
+    # and the sets the committed evidence runs were trained on (a user's regeneration is checked against them)
+    from ocean_bench.suites import load_suite
+
+    evidence = {builtin_path(sp.data.task, sp.data.size, sp.data.seed).name for sp in load_suite("evidence").specs}
+    assert set(recorded) - evidence == expected  # no entry for snapshots that are no longer shipped

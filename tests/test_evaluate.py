@@ -91,7 +91,10 @@ def test_actions_without_the_population_axis_are_refused():
 
 def test_one_policy_reproduces_the_shipped_behaviour_record():
     """P = 1 is the single-policy evaluation the built-in behaviour record was made with: the
-    medium snapshot's deterministic score (10 episodes, seeds 10_000_000 + i) is the recorded one."""
+    medium snapshot's deterministic score (10 episodes, seeds 10_000_000 + i) is the recorded one, to
+    1e-4 relative: the record was made on one CPU, and another's SIMD kernels round the actor's matmuls
+    differently (measured on an AMD EPYC: 27.388115722 against the recorded 27.388116970); any other
+    snapshot, episode count or seed is off by far more."""
     import json
 
     from ocean_bench.data.snapshots import actor_from_state, behaviour_dir, load_snapshot
@@ -102,5 +105,5 @@ def test_one_policy_reproduces_the_shipped_behaviour_record():
     task = get_task("hopper-medium-v2")
     res = evaluate(lambda o: actor(o[0], g)[2].unsqueeze(0), task, rec["config"]["eval_episodes"],
                    [10_000_000 + rec["seed"]], eval_env_spec(task.name, "builtin"))[0]
-    assert res["normalized_mean"] == rec["medium"]["normalized"]
-    assert res["return_mean"] == rec["medium"]["return_mean"]
+    assert res["normalized_mean"] == pytest.approx(rec["medium"]["normalized"], rel=1e-4)
+    assert res["return_mean"] == pytest.approx(rec["medium"]["return_mean"], rel=1e-4)

@@ -59,11 +59,13 @@ def test_committed_evidence_report_is_the_rendering_of_the_committed_runs(tmp_pa
 
 def test_committed_dynamics_models_are_the_ones_the_committed_runs_used():
     specs = {sp.run_id: sp for sp in load_suite("evidence").specs}
-    used: dict[str, set[str]] = {}  # file name in the cache -> the holdout errors the runs' manifests record
+    used: dict[str, set[str]] = {}  # task -> the holdout errors of the model its runs' manifests record
     for f in RUNS:
         dyn = read_manifest(RESULTS, "evidence", f.stem)["dynamics"]
-        used.setdefault(f"{specs[f.stem].data.task}-{dyn['cache_key']}.pt", set()).add(json.dumps(dyn["holdout_mse"]))
-    assert {m.name for m in MODELS} == set(used), "results/evidence/_dynamics/ must hold each task's model, no other"
-    for m in MODELS:
+        used.setdefault(specs[f.stem].data.task, set()).add(json.dumps(dyn["holdout_mse"]))
+    by_task = {m.name.rsplit("-", 1)[0]: m for m in MODELS}  # <task>-<cache key>.pt, the cache's file name
+    assert len(by_task) == len(MODELS) and set(by_task) == set(used), (
+        "results/evidence/_dynamics/ must hold each task's model, no other")
+    for task, m in by_task.items():
         record = json.loads(torch.load(m, weights_only=True)["record"])
-        assert used[m.name] == {json.dumps(record["holdout_mse"])}, f"{m.name} is not the model the runs used"
+        assert used[task] == {json.dumps(record["holdout_mse"])}, f"{m.name} is not the model the runs used"

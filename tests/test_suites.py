@@ -134,7 +134,15 @@ def test_unknown_suite_name_lists_known():
         load_suite("tabel1")
 
 
-def test_dry_run_prints_matrix_and_cost(tmp_path):
+def test_dry_run_prints_matrix_and_cost(tmp_path, monkeypatch):
+    import collections
+
+    from ocean_bench import estimate
+
+    # the matrix and the cost line are under test, not the rates (test_bench_prints_the_throughput_table
+    # measures those): measuring them at the populations' sizes took minutes on a CPU without native bf16
+    # (an AMD EPYC here: a bf16 matmul 27x slower than fp32)
+    monkeypatch.setattr(estimate, "measured_rates", lambda *a, **k: collections.defaultdict(lambda: 100.0))
     res = CliRunner().invoke(app, ["run", "suite", str(write(tmp_path, GOOD)), "--dry-run",
                                    "--results", str(tmp_path / "res")])
     assert res.exit_code == 0, res.output

@@ -13,8 +13,8 @@ The layering, bottom up (an edge may only go to the same layer or below; within 
 must still be acyclic):
 
 0. leaves: modules that import nothing of ocean_bench but the root package (``OceanBenchError`` and
-   the atomic file writes, which import nothing of it): e.g. ``nn`` (the networks, the tanh-Gaussian actor included), ``store``,
-   ``locks``, ``buffer``, ``data.tasks`` (names, envs, reference scores), ``data.dataset``.
+   the atomic file writes, which import nothing of it): e.g. ``nn`` (the networks, the tanh-Gaussian
+   actor included), ``store``, ``locks``, ``buffer``, ``data.tasks`` (names, envs, reference scores), ``data.dataset``.
 1. ``config``: imports leaves only (it validates names against ``data.tasks`` and
    ``dynamics.uncertainty``).
 2. ``data``, ``envs``, ``evaluate``, ``dynamics``, ``rollout``, ``profiles``: readers, generators,

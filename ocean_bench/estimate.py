@@ -16,9 +16,18 @@ from ocean_bench.rng import SeedGenerators
 
 def _rate(fn: Callable[[], object], seconds: float, device: str, windows: int = 5) -> float:
     """Calls per second of ``fn``: the median over ``windows`` windows that share about ``seconds``
-    (after one warm-up call), so that a short slow phase of a shared machine does not decide it."""
-    fn()
+    (after one warm-up call), so that a short slow phase of a shared machine does not decide it. A call
+    slower than a window (bf16 on a CPU without native bf16 matmuls: 30 s for 20,000 model rows) is
+    timed once after the warm-up instead, so that measuring costs two calls, not ``windows + 1``."""
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    t = time.perf_counter()
+    fn()
+    sync()
+    if time.perf_counter() - t >= seconds / windows:
+        t = time.perf_counter()
+        fn()
+        sync()
+        return 1.0 / (time.perf_counter() - t)
     rates = []
     for _ in range(windows):
         sync()

@@ -220,6 +220,23 @@ def test_rate_is_the_median_of_its_windows(monkeypatch):
     assert estimate._rate(fn, 1.0, "cpu", windows=5) == pytest.approx(1000.0, rel=0.01)
 
 
+def test_a_call_slower_than_a_window_is_timed_once_after_its_warm_up(monkeypatch):
+    """bf16 on a CPU without native bf16 (30 s a model step here): two calls, not six, and the rate is
+    the second call's, so a slow first call (one-off costs) does not decide it."""
+    import types
+
+    from ocean_bench import estimate
+
+    clock, calls = [0.0], [0]
+
+    def fn():  # warm-up 3 s, then 2 s a call
+        calls[0] += 1
+        clock[0] += 3.0 if calls[0] == 1 else 2.0
+
+    monkeypatch.setattr(estimate, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
+    assert estimate._rate(fn, 1.0, "cpu", windows=5) == pytest.approx(0.5)
+    assert calls[0] == 2
+
 # --- the paper suites against the published protocol (the reference CSV and the paper's text) -------
 
 

@@ -68,6 +68,7 @@ def test_save_load_roundtrip_weights_only(tmp_path):
     m1, r1 = get_ensemble(ds, cfg, 0, 3, 2)
     m2, r2 = get_ensemble(ds, cfg, 0, 3, 2)
     assert not r1["cached"] and r2["cached"]
+    assert r1["cache_key"] == r2["cache_key"]  # every run's manifest names the model it used, cached or not
     torch.testing.assert_close(m1(x)[0], m2(x)[0])
 
 

@@ -186,7 +186,7 @@ def get_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, act_
         if path.exists():
             cached = read_cache(path, lambda p: load_ensemble(p, obs_dim, act_dim, cfg, device), rebuild=True)
             if cached is not None:
-                cached[1]["cached"] = True
+                cached[1].update(cached=True, cache_key=key)
                 return cached
         partial = path.with_name(path.stem + ".partial.pt")  # an interrupted training resumes from it
         model, record = train_ensemble(ds, cfg, seed, obs_dim, act_dim, device, progress, checkpoint=partial)

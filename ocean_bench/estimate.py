@@ -46,16 +46,19 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
     """Walker2d sizes, batch 256 per seed, a population of ``population`` seeds: SAC and COMBO
     population updates/s, dynamics training steps/s (7 members), model rows/s of one step with
     uncertainty (20,000 rows); each also with its opt-in bf16 matmuls (``*_bf16``); and the model-free
-    baselines' population updates/s (CQL, TD3+BC, IQL; fp32). Seed-steps/s = updates/s x population."""
+    baselines' population updates/s (CQL, TD3+BC, IQL; fp32). Seed-steps/s = updates/s x population.
+    The dynamics items do not depend on the population: they are measured once per device."""
+    return {**_agent_rates(device, seconds, obs_dim, act_dim, population),
+            **_model_rates(device, seconds, obs_dim, act_dim)}
+
+
+def _agent_rates(device: str, seconds: float, obs_dim: int, act_dim: int, population: int) -> dict[str, float]:
     from ocean_bench.agents.combo import COMBO
     from ocean_bench.agents.cql import CQL
     from ocean_bench.agents.iql import IQL
     from ocean_bench.agents.sac import SAC
     from ocean_bench.agents.td3bc import TD3BC
-    from ocean_bench.config import AgentConfig, DynamicsConfig
-    from ocean_bench.dynamics.ensemble import DynamicsModel, EnsembleDynamics
-    from ocean_bench.dynamics.train import make_optimizer, train_step
-    from ocean_bench.envs import termination_fn
+    from ocean_bench.config import AgentConfig
 
     torch.manual_seed(0)
     b = 256
@@ -80,6 +83,26 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
         td3bc.set_step(next(steps), 0)  # actor steps every policy_freq updates, as in training
         return td3bc.update(batch)
 
+    return {
+        "sac_steps_per_s": _rate(lambda: sac.update(batch), seconds, device),
+        "sac_bf16_steps_per_s": _rate(lambda: sac_bf16.update(batch), seconds, device),
+        "combo_steps_per_s": _rate(lambda: combo.update(batch), seconds, device),
+        "combo_bf16_steps_per_s": _rate(lambda: combo_bf16.update(batch), seconds, device),
+        "cql_steps_per_s": _rate(lambda: cql.update(batch), seconds, device),
+        "td3bc_steps_per_s": _rate(td3bc_update, seconds, device),
+        "iql_steps_per_s": _rate(lambda: iql.update(batch), seconds, device),
+    }
+
+
+@cache
+def _model_rates(device: str, seconds: float, obs_dim: int, act_dim: int) -> dict[str, float]:
+    from ocean_bench.config import DynamicsConfig
+    from ocean_bench.dynamics.ensemble import DynamicsModel, EnsembleDynamics
+    from ocean_bench.dynamics.train import make_optimizer, train_step
+    from ocean_bench.envs import termination_fn
+
+    torch.manual_seed(0)
+    b = 256
     cfg = DynamicsConfig()
     ens = EnsembleDynamics(obs_dim, act_dim, cfg).to(device)
     opt = make_optimizer(ens)
@@ -95,13 +118,6 @@ def measured_rates(device: str = "cpu", seconds: float = 0.7, obs_dim: int = 17,
     rng = SeedGenerators([0], device)
     member, noise = model.random_members(rng, rows)[0], rng.randn(rows, obs_dim + 1)[0]
     return {
-        "sac_steps_per_s": _rate(lambda: sac.update(batch), seconds, device),
-        "sac_bf16_steps_per_s": _rate(lambda: sac_bf16.update(batch), seconds, device),
-        "combo_steps_per_s": _rate(lambda: combo.update(batch), seconds, device),
-        "combo_bf16_steps_per_s": _rate(lambda: combo_bf16.update(batch), seconds, device),
-        "cql_steps_per_s": _rate(lambda: cql.update(batch), seconds, device),
-        "td3bc_steps_per_s": _rate(td3bc_update, seconds, device),
-        "iql_steps_per_s": _rate(lambda: iql.update(batch), seconds, device),
         "dynamics_steps_per_s": _rate(lambda: train_step(ens, opt, x, y), seconds, device),
         "dynamics_bf16_steps_per_s": _rate(lambda: train_step(ens_bf16, opt_bf16, x, y), seconds, device),
         "model_rows_per_s": rows * _rate(lambda: model.step(obs, act, member, ("max_aleatoric",), noise), seconds,

@@ -167,13 +167,19 @@ def test_auto_source_is_resolved_into_the_run_id(tmp_path, monkeypatch, capsys):
 
 
 def test_bench_prints_the_throughput_table():
-    from ocean_bench.estimate import measured_rates
+    from ocean_bench.estimate import _model_rates, measured_rates
 
     measured_rates.cache_clear()
+    _model_rates.cache_clear()
     res = CliRunner().invoke(app, ["bench", "--seconds", "0.05", "--population", "2"])  # P = 8: ~40 s
     assert res.exit_code == 0, res.output
     assert "SAC update" in res.output and "OfflineRL-Kit" in res.output
-    assert all(v > 0 for v in measured_rates("cpu", 0.05).values())
+    # the dynamics items do not depend on the population: measured once for both columns (their bf16
+    # model step alone took 30 s a call on a CPU without native bf16)
+    assert _model_rates.cache_info().misses == 1
+    # the rates the command measured (the cache's key is the command's call), not measured again
+    assert all(v > 0 for v in measured_rates("cpu", 0.05, population=1).values())
+    assert measured_rates.cache_info().hits >= 1
 
 
 def test_cost_estimate_uses_the_rates_of_the_runs_precisions(monkeypatch):

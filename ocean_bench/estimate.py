@@ -18,21 +18,18 @@ def _rate(fn: Callable[[], object], seconds: float, device: str, windows: int = 
     """Calls per second of ``fn``: the median over ``windows`` windows that share about ``seconds``
     (after one warm-up call), so that a short slow phase of a shared machine does not decide it. A call
     slower than a window (bf16 on a CPU without native bf16 matmuls: 30 s for 20,000 model rows) is
-    timed once after the warm-up instead, so that measuring costs two calls, not ``windows + 1``."""
+    measured in one window after the warm-up instead, so that measuring costs two calls, not ``windows + 1``."""
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    window = seconds / windows
     t = time.perf_counter()
     fn()
     sync()
-    if time.perf_counter() - t >= seconds / windows:
-        t = time.perf_counter()
-        fn()
-        sync()
-        return 1.0 / (time.perf_counter() - t)
+    slow = time.perf_counter() - t >= window  # one call fills a window: one window decides
     rates = []
-    for _ in range(windows):
+    for _ in range(1 if slow else windows):
         sync()
         t, n = time.perf_counter(), 0
-        while n == 0 or time.perf_counter() - t < seconds / windows:
+        while n == 0 or time.perf_counter() - t < window:
             fn()
             n += 1
         sync()

@@ -27,10 +27,9 @@ def main() -> int:
     from ocean_bench.agents.mopo import MOPO
     from ocean_bench.config import resolve_dynamics
     from ocean_bench.data import load_dataset
-    from ocean_bench.data.dataset import cache_dir
     from ocean_bench.data.tasks import get_task
     from ocean_bench.dynamics.ensemble import DynamicsModel
-    from ocean_bench.dynamics.train import dynamics_cache_key, load_ensemble
+    from ocean_bench.dynamics.train import ensemble_path, load_ensemble
     from ocean_bench.envs import termination_fn
     from ocean_bench.rng import SeedGenerators
     from ocean_bench.suites import filter_specs, load_suite
@@ -50,7 +49,7 @@ def main() -> int:
     spec, task = specs[0], get_task(args.task)
     ds = load_dataset(spec.data)
     cfg = resolve_dynamics(spec.dynamics, spec.agent.algo)
-    path = cache_dir() / "dynamics" / f"{ds.task}-{dynamics_cache_key(ds.fingerprint, cfg, 0)}.pt"
+    path = ensemble_path(ds, cfg, 0)  # the suite's model: shared across seeds
     if not path.exists():
         print(f"error: no cached dynamics model {path}: copy results/{args.suite}/_dynamics/*.pt there "
               "(or run the suite, which trains it)", file=sys.stderr)
@@ -63,18 +62,12 @@ def main() -> int:
     estimator = MOPO.penalty_estimator
 
     term = ds.terminals.astype(bool)
-    # steps to the episode's termination (-1 in episodes that end by the time limit or the data's end)
-    to_term = np.full(len(ds), -1)
-    nxt = -1
-    for i in range(len(ds) - 1, -1, -1):
-        if term[i]:
-            nxt = 0
-        elif ds.timeouts[i] or (i + 1 < len(ds) and not np.array_equal(ds.next_observations[i],
-                                                                       ds.observations[i + 1])):
-            nxt = -1
-        elif nxt >= 0:
-            nxt += 1
-        to_term[i] = nxt
+    # steps to the episode's termination (-1 in episodes that end by a timeout or with the data); an
+    # episode ends at a terminal or a timeout, as in Dataset.episode_returns
+    idx = np.arange(len(ds))
+    ends = np.append(np.flatnonzero(term | ds.timeouts.astype(bool)), len(ds) - 1)
+    end_of = ends[np.searchsorted(ends, idx)]
+    to_term = np.where(term[end_of], end_of - idx, -1)
     rng = np.random.default_rng(0)
     sample = rng.choice(len(ds), min(args.rows, len(ds)), replace=False)
     rows = np.union1d(sample, np.flatnonzero(np.isin(to_term, (0, 1, 5, 10))))

@@ -164,6 +164,11 @@ def dynamics_cache_key(fingerprint: str, cfg: DynamicsConfig, seed: int) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+def ensemble_path(ds: Dataset, cfg: DynamicsConfig, seed: int) -> Path:
+    """The cache file of the ensemble for (dataset fingerprint, cfg, seed)."""
+    return cache_dir() / "dynamics" / f"{ds.task}-{dynamics_cache_key(ds.fingerprint, cfg, seed)}.pt"
+
+
 def save_ensemble(model: EnsembleDynamics, record: dict, path: Path) -> None:
     torch_save_atomic({"state_dict": model.state_dict(), "record": json.dumps(record)}, path)
 
@@ -181,7 +186,7 @@ def get_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, act_
     """The cached ensemble for (dataset fingerprint, cfg, seed), trained and cached if absent or unreadable
     (the unreadable file is moved aside); a model with a non-finite holdout error is refused, never cached."""
     key = dynamics_cache_key(ds.fingerprint, cfg, seed)
-    path = cache_dir() / "dynamics" / f"{ds.task}-{key}.pt"
+    path = ensemble_path(ds, cfg, seed)
     with file_lock(path):  # concurrent runs of one task wait for the first to train it
         if path.exists():
             cached = read_cache(path, lambda p: load_ensemble(p, obs_dim, act_dim, cfg, device), rebuild=True)
@@ -201,4 +206,4 @@ def get_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, act_
     return model, record
 
 
-__all__ = ["train_ensemble", "get_ensemble", "load_ensemble", "save_ensemble", "dataset_tensors"]
+__all__ = ["train_ensemble", "get_ensemble", "ensemble_path", "load_ensemble", "save_ensemble", "dataset_tensors"]

@@ -1,6 +1,7 @@
 """What a task's cached dynamics model says about falls, on the data's own transitions (issue 20).
 
     python scripts/model_falls.py [--suite evidence] [--task hopper-medium-v2] [--rows 50000]
+                                  [--checkpoint results/<suite>/_checkpoints/<run_id>.pt] [--episodes 5]
 
 For the suite's MOPO run of the task it loads the built-in dataset and the cached dynamics model
 (never trains one: copy results/<suite>/_dynamics/*.pt into the cache first) and prints, on the
@@ -10,7 +11,13 @@ data's (s, a) pairs:
   s' and of r, and how often it terminates on the truly terminal rows and on all rows;
 - MOPO's uncertainty u (its estimator over the model's scope) and penalty lambda * u: median over all
   rows and k steps before a termination (k = 10, 5, 1, 0), against the data's mean reward.
-Single thread; ~10 s on 50k rows.
+With ``--checkpoint`` (a MOPO run's checkpoint of this task), the same about the run's own policy:
+its deterministic episodes in the real env (seeded as the run's evaluations), and on their
+transitions, k steps before the fall: the model's one-step termination, u and penalty, the data's
+distance (nearest data state, per-dimension standardised), the critic's Q(s, a) against the
+discounted return the episode really got from there, and whether a k-step model rollout of the
+policy from there (the rollout's own sampling) terminates within k steps.
+Single thread; ~10 s on 50k rows, plus ~10 s per episode.
 """
 
 from __future__ import annotations
@@ -39,6 +46,8 @@ def main() -> int:
     ap.add_argument("--suite", default="evidence")
     ap.add_argument("--task", default="hopper-medium-v2")
     ap.add_argument("--rows", type=int, default=50_000, help="data rows to evaluate (all terminal rows always)")
+    ap.add_argument("--checkpoint", help="a MOPO run checkpoint of this task: also its policy's own falls")
+    ap.add_argument("--episodes", type=int, default=5, help="real episodes of the checkpoint's policy")
     args = ap.parse_args()
     torch.set_num_threads(1)
     try:
@@ -99,7 +108,112 @@ def main() -> int:
         sel = k == steps
         print(f"  {steps:>2} steps before a termination: u median {np.median(u[sel]):.3f} "
               f"(penalty {lam * np.median(u[sel]):.2f}), {int(sel.sum())} rows")
+    if args.checkpoint:
+        return policy_falls(args, spec, task, ds, model, settings, estimator)
     return 0
+
+
+STEPS_BEFORE = (20, 10, 5, 2, 1, 0)
+
+
+def policy_falls(args, spec, task, ds, model, settings, estimator) -> int:
+    """The checkpoint's policy in the real env and in the model (module docstring)."""
+    import json
+
+    from ocean_bench.agents import make_agent
+    from ocean_bench.envs import eval_env_spec
+    from ocean_bench.rng import SeedGenerators
+
+    state = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
+    last = json.loads(state["rows"])[-1]
+    if (last["task"], last["algo"]) != (args.task, "mopo"):
+        print(f"error: checkpoint {args.checkpoint} is a {last['algo']} run of {last['task']}, "
+              f"not mopo on {args.task}", file=sys.stderr)
+        return 2
+    seed = int(last["seed"])
+    agent = make_agent(spec.agent, task.obs_dim, task.act_dim, settings, "cpu", seeds=[seed])
+    agent.load_state_dict(state["agent"])
+    env = eval_env_spec(task.name, ds.source, ds.meta.get("env_spec")).make()
+    gamma = spec.agent.gamma
+    episodes = []
+    for i in range(args.episodes):  # as the run's evaluation: episode i reset with seed + i
+        o, _ = env.reset(seed=seed + i)
+        obs, act, rew, fell = [], [], [], False
+        while True:
+            a = agent.act(torch.as_tensor(o, dtype=torch.float32).view(1, 1, -1))[0, 0].numpy()
+            obs.append(o)
+            act.append(a)
+            o, r, terminated, truncated, _ = env.step(a)
+            rew.append(r)
+            if terminated or truncated:
+                fell = bool(terminated)
+                break
+        episodes.append((np.array(obs, dtype=np.float32), np.array(act, dtype=np.float32), np.array(rew), fell))
+    env.close()
+    lengths = [len(e[2]) for e in episodes]
+    print(f"\npolicy of {args.checkpoint} (seed {seed}, step {state['step']}): {args.episodes} real episodes, "
+          f"lengths {lengths}, {sum(e[3] for e in episodes)} end in a fall")
+    mu, sd = ds.observations.mean(0), ds.observations.std(0) + 1e-6
+    ref = torch.as_tensor((ds.observations[np.random.default_rng(0).choice(len(ds), min(50_000, len(ds)),
+                                                                             replace=False)] - mu) / sd)
+    gen = SeedGenerators([seed], "cpu")
+    k_max = settings["rollout_length"]
+    rows = []
+    for obs, act, rew, fell in episodes:
+        T = len(rew)
+        disc = np.zeros(T)  # the discounted return the episode got from step t on
+        acc = 0.0
+        for t in range(T - 1, -1, -1):
+            acc = rew[t] + gamma * acc
+            disc[t] = acc
+        o, a = torch.as_tensor(obs), torch.as_tensor(act)
+        member, noise = model.random_members(gen, T)[0], gen.randn(T, task.obs_dim + 1)[0]
+        out = model.step(o, a, member, (estimator,), noise)
+        with torch.no_grad():
+            q = agent.critic(o[None], a[None])[0].min(0).values.numpy()
+        dist = torch.cdist(torch.as_tensor((obs - mu) / sd), ref).min(1).values.numpy()
+        for t in range(T):
+            before = T - 1 - t if fell else -1
+            rows.append((before, bool(out.terminals[t]), float(out.uncertainty[estimator][t]), float(dist[t]),
+                         float(q[t]), float(disc[t]), _model_falls_within(model, agent, gen, o[t], before, k_max)))
+    tab = np.array(rows, dtype=float)
+    lam = settings["penalty_coef"]
+    print(f"nearest data state (standardised distance) on the data itself: "
+          f"{_self_distance(ref):.2f} median")
+    print(f"{'steps before fall':>18} {'rows':>5} {'model ends':>10} {'u':>6} {'penalty':>7} {'data dist':>9} "
+          f"{'Q(s,a)':>7} {'real G':>7} {'k-step model fall':>17}")
+    for k in (*STEPS_BEFORE, None):
+        sel = tab[:, 0] == k if k is not None else np.ones(len(tab), bool)
+        if not sel.any():
+            continue
+        c = tab[sel]
+        within = c[:, 6][~np.isnan(c[:, 6])]
+        print(f"{'all' if k is None else k:>18} {int(sel.sum()):>5} {c[:, 1].mean():>10.0%} {np.median(c[:, 2]):>6.3f} "
+              f"{lam * np.median(c[:, 2]):>7.2f} {np.median(c[:, 3]):>9.2f} {np.median(c[:, 4]):>7.1f} "
+              f"{np.median(c[:, 5]):>7.1f} {(f'{within.mean():.0%}' if len(within) else '-'):>17}")
+    return 0
+
+
+def _self_distance(ref: torch.Tensor) -> float:
+    """Median distance of 1,000 data states to their nearest other data state."""
+    d = torch.cdist(ref[:1000], ref)
+    d[torch.arange(1000), torch.arange(1000)] = float("inf")
+    return float(d.min(1).values.median())
+
+
+def _model_falls_within(model, agent, gen, obs, before: int, k_max: int) -> float:
+    """1.0 when a model rollout of the policy (sampled actions, a random elite per step, as a rollout)
+    from ``obs`` terminates within ``before`` steps, 0.0 when not; nan unless 0 < before <= k_max."""
+    if not 0 < before <= k_max:
+        return float("nan")
+    o = obs.view(1, -1)
+    for _ in range(before):
+        a = agent.rollout_policy(o.view(1, 1, -1), gen)[0][0]
+        out = model.step(o, a, model.random_members(gen, 1)[0], (), gen.randn(1, o.shape[-1] + 1)[0])
+        if bool(out.terminals[0]):
+            return 1.0
+        o = out.next_obs
+    return 0.0
 
 
 if __name__ == "__main__":

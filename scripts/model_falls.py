@@ -16,7 +16,7 @@ its deterministic episodes in the real env (seeded as the run's evaluations), an
 transitions, k steps before the fall: the model's one-step termination, u and penalty, the data's
 distance (nearest data state, per-dimension standardised), the critic's Q(s, a) against the
 discounted return the episode really got from there, and whether a k-step model rollout of the
-policy from there (the rollout's own sampling) terminates within k steps.
+policy from there (the rollout's own sampling; 100 of them) terminates within k steps.
 Single thread; ~10 s on 50k rows, plus ~10 s per episode.
 """
 
@@ -201,19 +201,20 @@ def _self_distance(ref: torch.Tensor) -> float:
     return float(d.min(1).values.median())
 
 
-def _model_falls_within(model, agent, gen, obs, before: int, k_max: int) -> float:
-    """1.0 when a model rollout of the policy (sampled actions, a random elite per step, as a rollout)
-    from ``obs`` terminates within ``before`` steps, 0.0 when not; nan unless 0 < before <= k_max."""
+def _model_falls_within(model, agent, gen, obs, before: int, k_max: int, rollouts: int = 100) -> float:
+    """The fraction of ``rollouts`` model rollouts of the policy (sampled actions, a random elite and
+    its noise per step, as in training's rollouts) from ``obs`` that terminate within ``before``
+    steps; nan unless 0 < before <= k_max."""
     if not 0 < before <= k_max:
         return float("nan")
-    o = obs.view(1, -1)
+    o = obs.view(1, -1).expand(rollouts, -1)
+    ended = torch.zeros(rollouts, dtype=torch.bool)
     for _ in range(before):
-        a = agent.rollout_policy(o.view(1, 1, -1), gen)[0][0]
-        out = model.step(o, a, model.random_members(gen, 1)[0], (), gen.randn(1, o.shape[-1] + 1)[0])
-        if bool(out.terminals[0]):
-            return 1.0
+        a = agent.rollout_policy(o.unsqueeze(0), gen)[0][0]
+        out = model.step(o, a, model.random_members(gen, rollouts)[0], (), gen.randn(rollouts, o.shape[-1] + 1)[0])
+        ended |= out.terminals.bool()
         o = out.next_obs
-    return 0.0
+    return float(ended.float().mean())
 
 
 if __name__ == "__main__":

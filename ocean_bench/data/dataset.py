@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ocean_bench import OceanBenchError, write_atomic
+from ocean_bench.data.summary import episode_returns
 
 FIELDS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
 
@@ -106,14 +107,8 @@ class Dataset:
         return h.hexdigest()[:16]
 
     def episode_returns(self) -> np.ndarray:
-        """Undiscounted return of every episode (an episode ends at a terminal or a timeout;
-        a trailing unfinished episode counts too)."""
-        ends = np.flatnonzero(self.terminals.astype(bool) | self.timeouts.astype(bool))
-        if len(ends) == 0 or ends[-1] != len(self) - 1:
-            ends = np.append(ends, len(self) - 1)
-        csum = np.concatenate([[0.0], np.cumsum(self.rewards, dtype=np.float64)])
-        starts = np.concatenate([[0], ends[:-1] + 1])
-        return csum[ends + 1] - csum[starts]
+        """Undiscounted return of every episode (:func:`ocean_bench.data.summary.episode_returns`)."""
+        return episode_returns(self.rewards, self.terminals, self.timeouts)
 
     def save_npz(self, path: Path) -> None:
         """Write the fields and their fingerprint atomically (temp file, then rename)."""

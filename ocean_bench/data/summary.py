@@ -8,7 +8,7 @@ import numpy as np
 
 
 def episode_returns(rewards: np.ndarray, terminals: np.ndarray, timeouts: np.ndarray) -> np.ndarray:
-    """Undiscounted return of every episode, same rule as ``Dataset.episode_returns``: an episode
+    """Undiscounted return of every episode (the rule of ``Dataset.episode_returns``): an episode
     ends at a terminal or a timeout, a trailing unfinished episode counts too. Inputs are (N,)."""
     n = len(rewards)
     if n == 0:

@@ -10,13 +10,15 @@ data's (s, a) pairs:
 - the model's one-step sample (a random elite and its Gaussian noise, as in a rollout): RMSE of
   s' and of r, and how often it terminates on the truly terminal rows and on all rows;
 - MOPO's uncertainty u (its estimator over the model's scope) and penalty lambda * u: median over all
-  rows and k steps before a termination (k = 10, 5, 1, 0), against the data's mean reward.
+  rows and k steps before a termination (k = 10, 5, 1, 0), against the data's mean reward; and the
+  ensemble's disagreement (max pairwise distance of the members' mean next states) on all rows.
 With ``--checkpoint`` (a MOPO run's checkpoint of this task), the same about the run's own policy:
 its deterministic episodes in the real env (seeded as the run's evaluations), and on their
 transitions, k steps before the fall: the model's one-step termination, u and penalty, the data's
 distance (nearest data state, per-dimension standardised), the critic's Q(s, a) against the
 discounted return the episode really got from there, and whether a k-step model rollout of the
-policy from there (the rollout's own sampling; 100 of them) terminates within k steps.
+policy from there (the rollout's own sampling; 100 of them) terminates within k steps; and the
+ensemble's disagreement there.
 Single thread; ~10 s on 50k rows, plus ~10 s per episode.
 """
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -50,6 +53,10 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=5, help="real episodes of the checkpoint's policy")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.checkpoint and not Path(args.checkpoint).is_file():
+        print(f"error: --checkpoint {args.checkpoint}: no such file (a run's results/<suite>/_checkpoints/*.pt)",
+              file=sys.stderr)
+        return 2
     try:
         specs = filter_specs(load_suite(args.suite).specs, [f"task={args.task}", "algo=mopo", "rollout=mbpo"])
     except OceanBenchError as e:
@@ -86,7 +93,7 @@ def main() -> int:
     obs, act, nobs, rew = t(ds.observations), t(ds.actions), t(ds.next_observations), t(ds.rewards)
     gen = SeedGenerators([0], "cpu")
     member, noise = model.random_members(gen, len(rows))[0], gen.randn(len(rows), task.obs_dim + 1)[0]
-    out = model.step(obs, act, member, (estimator,), noise)
+    out = model.step(obs, act, member, (estimator, EPISTEMIC), noise)
     u = out.uncertainty[estimator].numpy()
     real_done = model.termination(torch.as_tensor(ds.next_observations, dtype=torch.float32)).numpy()
     k = to_term[rows]
@@ -103,7 +110,8 @@ def main() -> int:
           f"of them (data: {term[rows][rand].mean():.2%}) and on {model_done[k == 0].mean():.1%} of the "
           f"{int((k == 0).sum())} terminal rows")
     print(f"data mean reward {ds.rewards.mean():.2f}; u median {np.median(u[rand]):.3f} "
-          f"(penalty {lam * np.median(u[rand]):.2f} a step) on {all_rows}")
+          f"(penalty {lam * np.median(u[rand]):.2f} a step) on {all_rows}; {EPISTEMIC} median "
+          f"{np.median(out.uncertainty[EPISTEMIC].numpy()[rand]):.3f}")
     for steps in (10, 5, 1, 0):
         sel = k == steps
         print(f"  {steps:>2} steps before a termination: u median {np.median(u[sel]):.3f} "
@@ -114,6 +122,8 @@ def main() -> int:
 
 
 STEPS_BEFORE = (20, 10, 5, 2, 1, 0)
+#: the ensemble's disagreement, printed beside MOPO's (aleatoric) u
+EPISTEMIC = "max_pairwise_diff"
 
 
 def policy_falls(args, spec, task, ds, model, settings, estimator) -> int:
@@ -124,8 +134,13 @@ def policy_falls(args, spec, task, ds, model, settings, estimator) -> int:
     from ocean_bench.envs import eval_env_spec
     from ocean_bench.rng import SeedGenerators
 
-    state = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
-    last = json.loads(state["rows"])[-1]
+    try:
+        state = torch.load(args.checkpoint, map_location="cpu", weights_only=True)
+        last = json.loads(state["rows"])[-1]
+    except (OSError, RuntimeError, KeyError, IndexError, ValueError) as e:
+        print(f"error: --checkpoint {args.checkpoint} is not a readable run checkpoint ({type(e).__name__})",
+              file=sys.stderr)
+        return 2
     if (last["task"], last["algo"]) != (args.task, "mopo"):
         print(f"error: checkpoint {args.checkpoint} is a {last['algo']} run of {last['task']}, "
               f"not mopo on {args.task}", file=sys.stderr)
@@ -168,20 +183,21 @@ def policy_falls(args, spec, task, ds, model, settings, estimator) -> int:
             disc[t] = acc
         o, a = torch.as_tensor(obs), torch.as_tensor(act)
         member, noise = model.random_members(gen, T)[0], gen.randn(T, task.obs_dim + 1)[0]
-        out = model.step(o, a, member, (estimator,), noise)
+        out = model.step(o, a, member, (estimator, EPISTEMIC), noise)
         with torch.no_grad():
             q = agent.critic(o[None], a[None])[0].min(0).values.numpy()
         dist = torch.cdist(torch.as_tensor((obs - mu) / sd), ref).min(1).values.numpy()
         for t in range(T):
             before = T - 1 - t if fell else -1
             rows.append((before, bool(out.terminals[t]), float(out.uncertainty[estimator][t]), float(dist[t]),
-                         float(q[t]), float(disc[t]), _model_falls_within(model, agent, gen, o[t], before, k_max)))
+                         float(q[t]), float(disc[t]), _model_falls_within(model, agent, gen, o[t], before, k_max),
+                         float(out.uncertainty[EPISTEMIC][t])))
     tab = np.array(rows, dtype=float)
     lam = settings["penalty_coef"]
     print(f"nearest data state (standardised distance) on the data itself: "
           f"{_self_distance(ref):.2f} median")
     print(f"{'steps before fall':>18} {'rows':>5} {'model ends':>10} {'u':>6} {'penalty':>7} {'data dist':>9} "
-          f"{'Q(s,a)':>7} {'real G':>7} {'k-step model fall':>17}")
+          f"{'Q(s,a)':>7} {'real G':>7} {'k-step model fall':>17} {'pairwise':>8}")
     for k in (*STEPS_BEFORE, None):
         sel = tab[:, 0] == k if k is not None else np.ones(len(tab), bool)
         if not sel.any():
@@ -190,7 +206,8 @@ def policy_falls(args, spec, task, ds, model, settings, estimator) -> int:
         within = c[:, 6][~np.isnan(c[:, 6])]
         print(f"{'all' if k is None else k:>18} {int(sel.sum()):>5} {c[:, 1].mean():>10.0%} {np.median(c[:, 2]):>6.3f} "
               f"{lam * np.median(c[:, 2]):>7.2f} {np.median(c[:, 3]):>9.2f} {np.median(c[:, 4]):>7.1f} "
-              f"{np.median(c[:, 5]):>7.1f} {(f'{within.mean():.0%}' if len(within) else '-'):>17}")
+              f"{np.median(c[:, 5]):>7.1f} {(f'{within.mean():.0%}' if len(within) else '-'):>17} "
+              f"{np.median(c[:, 7]):>8.3f}")
     return 0
 
 

@@ -14,11 +14,12 @@ data's (s, a) pairs:
   ensemble's disagreement (max pairwise distance of the members' mean next states) on all rows.
 With ``--checkpoint`` (a MOPO run's checkpoint of this task), the same about the run's own policy:
 its deterministic episodes in the real env (seeded as the run's evaluations), and on their
-transitions, k steps before the fall: the model's one-step termination, u and penalty, the data's
-distance (nearest data state, per-dimension standardised), the critic's Q(s, a) against the
-discounted return the episode really got from there, and whether a k-step model rollout of the
-policy from there (the rollout's own sampling; 100 of them) terminates within k steps; and the
-ensemble's disagreement there.
+transitions, k steps before the fall (k = 0: the transition that falls): the model's one-step
+termination, u and penalty, the data's distance (nearest data state, per-dimension standardised),
+the critic's Q(s, a) against the discounted return the episode really got from there, how many of
+100 model rollouts of the policy from there (the rollout's own sampling) terminate within the k + 1
+steps the real episode took to fall (for k + 1 up to the rollout length), and the ensemble's
+disagreement there.
 Single thread; ~10 s on 50k rows, plus ~10 s per episode.
 """
 
@@ -121,7 +122,7 @@ def main() -> int:
     return 0
 
 
-STEPS_BEFORE = (20, 10, 5, 2, 1, 0)
+STEPS_BEFORE = (20, 10, 4, 2, 1, 0)
 #: the ensemble's disagreement, printed beside MOPO's (aleatoric) u
 EPISTEMIC = "max_pairwise_diff"
 
@@ -220,13 +221,14 @@ def _self_distance(ref: torch.Tensor) -> float:
 
 def _model_falls_within(model, agent, gen, obs, before: int, k_max: int, rollouts: int = 100) -> float:
     """The fraction of ``rollouts`` model rollouts of the policy (sampled actions, a random elite and
-    its noise per step, as in training's rollouts) from ``obs`` that terminate within ``before``
-    steps; nan unless 0 < before <= k_max."""
-    if not 0 < before <= k_max:
+    its noise per step, as in training's rollouts) from ``obs``, ``before`` real steps before the
+    falling one, that terminate within the ``before + 1`` steps the real episode took; nan unless
+    0 < before < k_max (k_max: the rollout length; before = 0 is the one-step column)."""
+    if not 0 < before < k_max:
         return float("nan")
     o = obs.view(1, -1).expand(rollouts, -1)
     ended = torch.zeros(rollouts, dtype=torch.bool)
-    for _ in range(before):
+    for _ in range(before + 1):
         a = agent.rollout_policy(o.unsqueeze(0), gen)[0][0]
         out = model.step(o, a, model.random_members(gen, rollouts)[0], (), gen.randn(rollouts, o.shape[-1] + 1)[0])
         ended |= out.terminals.bool()

@@ -64,8 +64,13 @@ def test_committed_dynamics_models_are_the_ones_the_committed_runs_used():
         dyn = read_manifest(RESULTS, "evidence", f.stem)["dynamics"]
         used.setdefault(specs[f.stem].data.task, set()).add(json.dumps(dyn["holdout_mse"]))
     by_task = {m.name.rsplit("-", 1)[0]: m for m in MODELS}  # <task>-<cache key>.pt, the cache's file name
-    assert len(by_task) == len(MODELS) and set(by_task) == set(used), (
-        "results/evidence/_dynamics/ must hold each task's model, no other")
+    # each task with runs has its model, one per task, of the suite's tasks only (a task whose runs
+    # are still to come may already have the model they will use)
+    tasks = {sp.data.task for sp in specs.values()}
+    assert len(by_task) == len(MODELS) and set(used) <= set(by_task) <= tasks, (
+        "results/evidence/_dynamics/ must hold one model per task of the suite, and each task's with runs")
     for task, m in by_task.items():
+        if task not in used:
+            continue
         record = json.loads(torch.load(m, weights_only=True)["record"])
         assert used[task] == {json.dumps(record["holdout_mse"])}, f"{m.name} is not the model the runs used"

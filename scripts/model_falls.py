@@ -20,7 +20,7 @@ the critic's Q(s, a) against the discounted return the episode really got from t
 100 model rollouts of the policy from there (the rollout's own sampling) terminate within the k + 1
 steps the real episode took to fall (for k + 1 up to the rollout length), and the ensemble's
 disagreement there.
-Single thread; ~10 s on 50k rows, plus ~10 s per episode.
+Single thread; ~10 s in all for 50k rows and 5 episodes (hopper-medium, the 2-core AMD EPYC).
 """
 
 from __future__ import annotations

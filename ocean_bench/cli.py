@@ -148,7 +148,8 @@ def run_suite(
     profile: str = typer.Option(None, help="Override the suite's profile: paper | mini | evidence | smoke | ci | "
                                            "test."),
     seeds: str = typer.Option(None, help="N (seeds 0..N-1) or a comma list, instead of the suite's."),
-    only: list[str] = typer.Option(None, help="Keep runs matching key=value (task=, algo=, rollout=, seed=...)."),
+    only: list[str] = typer.Option(None, help="Keep runs matching key=value (task=, algo=, rollout=, seed=...); "
+                                           "a key given twice keeps either value."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the matrix and the estimated cost; run nothing."),
     workers: int = typer.Option(1, help="Worker processes, each training one population at a time."),
     threads: int = typer.Option(None, help="Torch threads per worker (Ray: CPUs per task); default cores/workers. "
@@ -393,8 +394,9 @@ def regress(
     results: Path = typer.Option(Path("results")),
     profile: str = typer.Option(None),
     seeds: str = typer.Option(None),
-    only: list[str] = typer.Option(None, help="Judge only runs matching key=value (task=, algo=, rollout=...); "
-                                              "with --update-baseline: the baseline of those runs."),
+    only: list[str] = typer.Option(None, help="Judge only runs matching key=value (task=, algo=, rollout=...; "
+                                              "a key given twice: either value); with --update-baseline: "
+                                              "the baseline of those runs."),
     abs_floor: float = typer.Option(2.0, help="Smallest tolerance, in normalized score points."),
     alpha: float = typer.Option(0.05, help="Two-sided level of the Welch interval on the difference of means."),
     junit: Path = typer.Option(None, help="Also write a JUnit XML report here."),

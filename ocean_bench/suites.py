@@ -279,13 +279,14 @@ def resolve_sources(specs: list[RunSpec]) -> list[RunSpec]:
 
 def filter_specs(specs, only: list[str]) -> list[RunSpec]:
     """Keep specs matching every ``key=value`` (keys as in suite files, e.g. task=..., algo=...,
-    rollout=..., seed=0, rollout.u_T=mean). Values compare as strings."""
-    conds = []
+    rollout=..., seed=0, rollout.u_T=mean); a key given more than once keeps a spec matching any of
+    its values (``task=a task=b``: both tasks). Values compare as strings."""
+    conds: dict[str, set[str]] = {}
     for item in only:
         if "=" not in item:
             raise OceanBenchError(f"--only expects key=value, got {item!r}")
         key, value = item.split("=", 1)
-        conds.append((ALIASES.get(key, key), value))
+        conds.setdefault(ALIASES.get(key, key), set()).add(value)
 
     def get(spec: RunSpec, key: str):
         obj = spec
@@ -295,7 +296,7 @@ def filter_specs(specs, only: list[str]) -> list[RunSpec]:
             obj = getattr(obj, part)
         return obj
 
-    return [s for s in specs if all(str(get(s, k)) == v for k, v in conds)]
+    return [s for s in specs if all(str(get(s, k)) in values for k, values in conds.items())]
 
 
 def parse_seeds(text: str | None) -> list[int] | None:

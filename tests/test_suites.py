@@ -65,6 +65,12 @@ def test_seeds_profile_and_only(tmp_path):
     kept = filter_specs(s.specs, ["task=walker2d-random-v2", "rollout=ocean", "seed=5"])
     assert len(kept) == 1 and kept[0].rollout.strategy == "ocean"
     assert len(filter_specs(s.specs, ["rollout.u_T=1.0"])) == 2
+    # a key given twice keeps either value; different keys must all match
+    both = filter_specs(s.specs, ["task=hopper-random-v2", "rollout=mbpo", "task=walker2d-random-v2"])
+    assert len(both) == 4 and {sp.data.task for sp in both} == {"hopper-random-v2", "walker2d-random-v2"}
+    assert {sp.rollout.strategy for sp in both} == {"mbpo"}
+    assert len(filter_specs(s.specs, ["seed=0", "seed=5", "seed=7"])) == len(s.specs) == 10
+    assert filter_specs(s.specs, ["task=hopper-random-v2", "task=nope-v2", "seed=7"]) == []
     with pytest.raises(OceanBenchError, match="unknown key"):
         filter_specs(s.specs, ["nope=1"])
     assert parse_seeds("3") == [0, 1, 2]

@@ -507,8 +507,8 @@ def bench(
     population: int = typer.Option(8, help="The population size measured beside P = 1 (CUDA: twice this)."),
 ) -> None:
     """Throughput on this machine (CPU, and CUDA when present): agent updates in seed-steps/s for a
-    single seed and for a population (seeds batched in one process); OfflineRL-Kit's published-here
-    reference rates beside them (measured once on a 2-core CPU, not now: no ratio is taken)."""
+    single seed and for a population (seeds batched in one process); OfflineRL-Kit's reference rates
+    beside them (issue 10's measurement on a 2-core CPU, not this run's: no ratio is taken)."""
     import torch
     from rich.table import Table
 

@@ -392,7 +392,7 @@ class RolloutConfig:
     #: change of the model (RAMBO's adversarial updates)
     refresh_u_max: bool = False
     #: precision of the ensemble forward in rollouts and u_max: "fp32", or "bf16" (opt-in: ~3x faster
-    #: on CPUs with AMX, changes numerics; see README "Speed")
+    #: on CPUs with AMX, changes numerics; see docs/speed.md)
     model_precision: str = "fp32"
 
     def __post_init__(self) -> None:

@@ -32,7 +32,7 @@ PROFILES: dict[str, dict[str, dict]] = {
     # and MOPO on halfcheetah-medium then drove its Q to ~200 while its real score fell to ~0 (data: 27.8).
     # Trained to convergence as the paper's (until no member improves by 1% for 5 epochs), hopper-medium's
     # model was still improving by ~1% an epoch at epoch 140 (109k gradient steps, 47 min at 2 threads):
-    # more than this CPU affords per task. 150 epochs (117k steps on 200k transitions) is the cap; 10 final
+    # more than a 2-core CPU affords per task. 150 epochs (117k steps on 200k transitions) is the cap; 10 final
     # episodes
     "evidence": {"run": {"total_steps": 50_000, "eval_every": 5_000, "eval_episodes": 5, "final_eval_episodes": 10},
                  "data": {"size": 200_000}, "dynamics": {"max_epochs": 150},

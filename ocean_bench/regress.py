@@ -1,7 +1,7 @@
 """Regression check of final normalized scores against a stored baseline, cell by cell.
 
 A cell is (task, algo, rollout, n, delta, u_T, selection, estimator, lam, profile); its seeds are
-the samples. Rule (stated in the README): with d = mean(current) - mean(baseline) over the cell's
+the samples. Rule (as docs/regression.md states it): with d = mean(current) - mean(baseline) over the cell's
 seeds, the tolerance is
 
     tol = max(abs_floor, t_{1 - alpha/2, nu} * sqrt(s_b^2 / n_b + s_c^2 / n_c))

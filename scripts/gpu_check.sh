@@ -1,9 +1,8 @@
 #!/usr/bin/env bash
-# The GPU check of issue 18, for the device tool (under 8 minutes on one GPU):
-#   run(command="bash scripts/gpu_check.sh", carry=[".whl"], timeout_s=540)
-# The device image has torch but not gymnasium/mujoco: fetch their wheels here first (README's
-# "Speed" section: `python3 -m pip download --no-deps --only-binary=:all: --python-version 3.12
-# --platform manylinux_2_17_x86_64 -d .whl gymnasium==1.4.0 mujoco==4.0.1 farama-notifications`).
+# The GPU check of issue 18 (under 8 minutes on one GPU): `bash scripts/gpu_check.sh`.
+# On a machine with torch but not gymnasium/mujoco and no network, fetch their wheels into .whl/ first:
+# `python3 -m pip download --no-deps --only-binary=:all: --python-version 3.12
+# --platform manylinux_2_17_x86_64 -d .whl gymnasium==1.4.0 mujoco==4.0.1 farama-notifications`.
 # Runs the CUDA tests, then the population benchmarks on cuda, and prints the table.
 set -uo pipefail
 export PYTHONUNBUFFERED=1 PYTHONPATH="$PWD"

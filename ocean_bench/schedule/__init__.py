@@ -115,7 +115,7 @@ def group_populations(specs: list[RunSpec], k: int | None = None) -> list[list[R
     """``specs`` grouped into populations: specs with the same :func:`population_key` (one cell's seeds),
     seeds ascending, in chunks of at most ``min(k, max_population)`` (``k`` None: all of a cell's seeds,
     capped by :func:`ocean_bench.train.max_population`). Cells in the order they first appear in ``specs``;
-    ``k = 1``: each run alone (the scheduling before populations)."""
+    ``k = 1``: each run alone, one process per run."""
     from ocean_bench.train import max_population
 
     cells: dict[str, list[RunSpec]] = {}

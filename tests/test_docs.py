@@ -235,3 +235,38 @@ def test_the_path_check_sees_missing_files_names_and_anchors():
     assert check_path("results/evidence/_dynamics/*.pt") is None
     assert check_path("reports/evidence/figures/no_such.png") is not None
     assert check_path("reports/smoke/index.html") is None  # written by `ocean-bench report smoke`
+
+
+def suite_blocks() -> list[tuple[str, str]]:
+    """(doc name, text) of every TOML block in the docs that is a suite file (has a ``[[matrix]]``)."""
+    fence = re.compile(r"^```toml\n(.*?)^```", re.S | re.M)
+    return [(doc.relative_to(REPO).as_posix(), body) for doc in DOCS for body in fence.findall(doc.read_text())
+            if "[[matrix]]" in body]
+
+
+def test_every_suite_file_shown_loads(tmp_path):
+    from ocean_bench.suites import load_suite
+
+    blocks = suite_blocks()
+    assert blocks
+    for i, (doc, body) in enumerate(blocks):
+        path = tmp_path / f"shown{i}.toml"
+        path.write_text(body)
+        assert load_suite(str(path)).specs, f"{doc}: the suite file shown gives no runs"
+
+
+def test_the_rambo_upstream_suite_shown_gives_upstream_alpha_lr_and_target_entropy(tmp_path):
+    """docs/differences.md: RAMBO's alpha lr 1e-4 and target entropy -|A| (upstream run_rambo.py)."""
+    from ocean_bench.config import resolve_agent
+    from ocean_bench.data.tasks import get_task
+    from ocean_bench.suites import load_suite
+
+    (body,) = [b for doc, b in suite_blocks() if doc == "docs/differences.md"]
+    path = tmp_path / "rambo_upstream.toml"
+    path.write_text(body)
+    specs = load_suite(str(path)).specs
+    assert {sp.agent.algo for sp in specs} == {"rambo"}
+    for sp in specs:
+        agent = resolve_agent(sp.agent)
+        assert agent.alpha_lr == 1e-4
+        assert agent.target_entropy == -get_task(sp.data.task).act_dim

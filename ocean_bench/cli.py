@@ -167,7 +167,8 @@ def run_suite(
     """Run every run of a suite that is not done yet (finished runs are skipped, interrupted ones resume,
     damaged ones are moved to <results>/<suite>/_damaged/ and trained again), the seeds of each cell
     grouped into populations."""
-    from ocean_bench.schedule import group_populations, run_state
+    from ocean_bench.schedule import group_populations, plan_threads, recorded_populations, run_state
+    from ocean_bench.schedule.local import threads_per_worker
     from ocean_bench.store import check_writable, move_aside
 
     try:
@@ -200,13 +201,17 @@ def run_suite(
     except OSError as exc:
         _fail(OceanBenchError(f"cannot move a damaged run aside in {results} ({exc.strerror}: {exc.filename})"))
     todo = [sp for sp in specs if states[sp.run_id].state != "done"]
-    pops = group_populations(todo, k)
+    # a run that resumes or is trained again keeps its recorded grouping and thread count by default
+    pops, regrouped = recorded_populations(results, group_populations(todo, k), explicit=k is not None)
+    pop_threads, rethreaded = plan_threads(results, pops, threads, threads_per_worker(workers))
+    for line in regrouped + rethreaded:
+        _warn(line)
     console.print(f"suite [bold]{escape(s.name)}[/] ({s.profile} profile): {len(specs)} runs, "
                   f"{len(specs) - len(todo)} already done, {len(todo)} to run on {backend}"
                   + (f" in {_populations_line(pops)}" if todo else ""))
     if not todo:
         return
-    outcome = _run_with_progress(pops, results, backend, workers, address, threads)
+    outcome = _run_with_progress(pops, results, backend, workers, address, pop_threads)
     failed = [rid for rid, st in outcome.items() if st == "failed"]
     skipped = [rid for rid, st in outcome.items() if st == "skipped"]
     console.print(escape(f"suite {s.name}: {len(outcome) - len(failed) - len(skipped)} finished, {len(failed)} failed"
@@ -243,7 +248,8 @@ def _sizes(sizes: list[int]) -> str:
 
 
 def _run_with_progress(pops, results: Path, backend: str, workers: int, address: str | None,
-                       threads: int | None) -> dict:
+                       threads: list[int]) -> dict:
+    """Train ``pops`` (``threads``: torch threads of each) with live progress; run_id -> outcome."""
     import time as _time
 
     from ocean_bench.schedule import read_progress
@@ -293,11 +299,9 @@ def _run_with_progress(pops, results: Path, backend: str, workers: int, address:
     with bar:
         try:
             if backend == "ray":
-                from ocean_bench.schedule.local import threads_per_worker
                 from ocean_bench.schedule.ray import run_ray
 
-                return run_ray(pops, results, address=address, cpus_per_run=threads or threads_per_worker(workers),
-                               on_event=on_event, poll=poll)
+                return run_ray(pops, results, address=address, cpus_per_run=threads, on_event=on_event, poll=poll)
             from ocean_bench.schedule.local import run_local
 
             return run_local(pops, results, workers=workers, threads=threads, on_event=on_event, poll=poll)
@@ -314,7 +318,7 @@ def _print_matrix(s, specs, pops: list[list]) -> None:
     population count and the estimated cost."""
     from rich.table import Table
 
-    from ocean_bench.estimate import estimate_seconds
+    from ocean_bench.estimate import estimate_seconds, rates_for_estimate
 
     cells: dict[tuple, list] = {}
     for sp in specs:
@@ -331,13 +335,17 @@ def _print_matrix(s, specs, pops: list[list]) -> None:
     total_steps = sum(sp.total_steps for sp in specs)
     dev = specs[0].device
 
+    rates = {p: rates_for_estimate(dev, p) for p in sorted(set(size.values()))}
+
     def cost(group) -> float:
-        return sum(estimate_seconds(sp, size[sp.run_id], dev) for sp in group) / 3600
+        return sum(estimate_seconds(sp, size[sp.run_id], dev, rates[size[sp.run_id]][0]) for sp in group) / 3600
 
     unit = "GPU" if dev.startswith("cuda") else "CPU"
     console.print(f"{len(specs)} runs in {_populations_line(pops)}, {total_steps:,} gradient steps; estimated "
-                  f"{cost(specs):.1f} {unit}-hours on this machine ({dev}; one population at a time at the "
-                  f"population rates measured now; excluding data generation and dynamics training)")
+                  f"{cost(specs):.1f} {unit}-hours on this machine ({dev}; one population at a time; excluding "
+                  f"data generation and dynamics training)")
+    for line in dict.fromkeys(f"  P = {p}: {source}" for p, (_, source) in rates.items()):
+        console.print(escape(line), highlight=False)
     from ocean_bench.config import MODEL_FREE
 
     free = [sp for sp in specs if sp.agent.algo in MODEL_FREE]
@@ -362,16 +370,20 @@ def status(
     """Per cell of the suite: how many seeds are done / running / interrupted / failed / damaged / missing."""
     from rich.table import Table
 
-    from ocean_bench.schedule import STATES, run_state
+    from ocean_bench.record import describe_mixed, distinct
+    from ocean_bench.schedule import STATES, run_records, run_state
 
     try:
         s, specs = _load(suite, profile, seeds, only)
     except OceanBenchError as exc:
         _fail(exc)
     cells: dict[tuple, list] = {}
+    records: dict[tuple, list] = {}
     for sp in specs:
-        cells.setdefault((sp.data.task, sp.agent.algo, sp.rollout_name, _cell_label(sp)), []).append(
-            run_state(results, sp))
+        key = (sp.data.task, sp.agent.algo, sp.rollout_name, _cell_label(sp))
+        cells.setdefault(key, []).append(state := run_state(results, sp))
+        if state.state == "done":
+            records.setdefault(key, []).extend(run_records(results, sp))
     table = Table(title=escape(f"{s.name} [{s.profile} profile] in {results}"))
     for col in ("task", "algo", "rollout", "params", *STATES, "last error"):
         table.add_column(col)
@@ -385,6 +397,10 @@ def status(
                       escape(errors[-1]) if errors else "")
     console.print(table)
     console.print(", ".join(f"{totals[st]} {st}" for st in STATES))
+    for key, recs in records.items():
+        if mixed := distinct(recs):
+            _warn(f"cell {' '.join(k for k in key if k)}: its done runs ran under different records "
+                  f"({describe_mixed(mixed)}); a run id's numbers are bit-identical only under one record")
 
 
 @app.command("regress")
@@ -513,7 +529,7 @@ def bench(
     from rich.table import Table
 
     from ocean_bench.config import check_range
-    from ocean_bench.estimate import REFERENCE, measured_rates
+    from ocean_bench.estimate import HIGH_LOAD, REFERENCE, keep_rates, load_per_core, measured_rates
 
     try:
         check_range("--seconds", seconds, "> 0")
@@ -529,7 +545,11 @@ def bench(
     for dev, p in columns:
         table.add_column(f"{dev} P={p}")
     table.add_column("OfflineRL-Kit (reference, 2-core CPU, one seed)")
+    load = load_per_core()
     rates = {(d, p): measured_rates(d, seconds, population=p) for d, p in columns}
+    load = max(load, load_per_core())
+    for (d, p), r in rates.items():
+        kept = keep_rates(d, p, r, load)
     labels = {"sac_steps_per_s": "SAC update, seed-steps/s",
               "sac_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
               "combo_steps_per_s": "COMBO update, seed-steps/s",
@@ -547,6 +567,11 @@ def bench(
         ref = REFERENCE.get(key.replace("_bf16", "")) if "bf16" not in key else None
         table.add_row(label, *cells, f"{ref:,.0f}" if ref else "")
     console.print(table)
+    console.print(escape(f"kept in {kept} for `run suite --dry-run` at {torch.get_num_threads()} torch threads "
+                         f"(load {load:.2f} per core)"), highlight=False)
+    if load >= HIGH_LOAD:
+        _warn(f"the load was high ({load:.2f} per core): these rates are low; run `ocean-bench bench` again on "
+              "an idle machine")
 
 
 def main() -> None:

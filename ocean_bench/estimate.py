@@ -1,17 +1,30 @@
 """Throughput measured on this machine: ``ocean-bench bench`` and the cost estimate of
-``run suite --dry-run``."""
+``run suite --dry-run``. ``bench`` keeps its rates (with the date, thread count and load) in the cache;
+a dry run uses them, and measures only when none are kept, so its estimate does not follow the load of
+the moment."""
 
 from __future__ import annotations
 
+import json
+import math
+import os
 import statistics
 import time
 from collections.abc import Callable
 from functools import cache
+from pathlib import Path
 
 import torch
 
+from ocean_bench import write_atomic
 from ocean_bench.config import RunSpec
+from ocean_bench.data.dataset import cache_dir
 from ocean_bench.rng import SeedGenerators
+
+#: what :func:`measured_rates` returns
+RATE_KEYS = ("sac_steps_per_s", "sac_bf16_steps_per_s", "combo_steps_per_s", "combo_bf16_steps_per_s",
+             "cql_steps_per_s", "td3bc_steps_per_s", "iql_steps_per_s", "dynamics_steps_per_s",
+             "dynamics_bf16_steps_per_s", "model_rows_per_s", "model_rows_bf16_per_s")
 
 
 def _rate(fn: Callable[[], object], seconds: float, device: str, windows: int = 5) -> float:
@@ -124,21 +137,93 @@ def _model_rates(device: str, seconds: float, obs_dim: int, act_dim: int) -> dic
     }
 
 
+#: a load average per core at or above which a measurement is said to have been taken on a busy machine
+HIGH_LOAD = 0.5
+
+
+def load_per_core() -> float:
+    """The 1-minute load average divided by the cores (0 where the OS has none)."""
+    try:
+        return os.getloadavg()[0] / (os.cpu_count() or 1)
+    except OSError:
+        return 0.0
+
+
+def rates_path() -> Path:
+    """Where ``ocean-bench bench`` keeps its rates: ``<cache>/rates.json``."""
+    return cache_dir() / "rates.json"
+
+
+def _rates_key(device: str, population: int) -> str:
+    """Kept rates belong to one device, population, thread count, CPU model and torch version."""
+    from ocean_bench.record import cpu_model
+
+    return f"{device}|P={population}|threads={torch.get_num_threads()}|{cpu_model()}|torch {torch.__version__}"
+
+
+def _read_kept() -> dict:
+    """The kept rates, {} when there are none or the file cannot be read (it is rewritten by the next bench)."""
+    try:
+        kept = json.loads(rates_path().read_text())
+    except (OSError, ValueError):
+        return {}
+    return kept if isinstance(kept, dict) else {}
+
+
+def keep_rates(device: str, population: int, rates: dict[str, float], load: float) -> Path:
+    """Keep ``rates`` (measured now at this thread count, at ``load`` per core) for later dry runs."""
+    kept = _read_kept()
+    kept[_rates_key(device, population)] = {"rates": rates, "measured": time.strftime("%Y-%m-%d %H:%M"),
+                                            "torch_threads": torch.get_num_threads(), "load_per_core": load}
+    write_atomic(rates_path(), lambda tmp: tmp.write_text(json.dumps(kept, indent=2, sort_keys=True)))
+    return rates_path()
+
+
+def kept_rates(device: str, population: int) -> dict | None:
+    """The entry ``bench`` kept for this device, population, thread count, CPU and torch; None if none is
+    kept or it is not a full set of positive rates."""
+    entry = _read_kept().get(_rates_key(device, population))
+    try:
+        rates = {k: float(v) for k, v in entry["rates"].items()}
+        ok = set(RATE_KEYS) <= set(rates) and all(math.isfinite(v) and v > 0 for v in rates.values())
+        return {**entry, "rates": rates} if ok else None
+    except (TypeError, KeyError, AttributeError, ValueError):
+        return None
+
+
+def rates_for_estimate(device: str = "cpu", population: int = 1) -> tuple[dict[str, float], str]:
+    """The rates a cost estimate uses and a line saying where they came from: those ``bench`` kept, else
+    measured now (not kept: a dry run may run on a busy machine), flagged when the load was high."""
+    entry = kept_rates(device, population)
+    if entry is not None:
+        return entry["rates"], (f"rates kept by `ocean-bench bench` on {entry['measured']} at "
+                                f"{entry['torch_threads']} torch threads, load {entry['load_per_core']:.2f} per core")
+    before = load_per_core()
+    rates = measured_rates(device, population=population)
+    load = max(before, load_per_core())
+    line = (f"rates measured now at {torch.get_num_threads()} torch threads (none kept: `ocean-bench bench` on an "
+            "idle machine keeps them)")
+    if load >= HIGH_LOAD:
+        line += f"; the load was high ({load:.2f} per core), so the estimate is too high"
+    return rates, line
+
+
 #: OfflineRL-Kit's throughput on a 2-core CPU of this kind (issue 10's reference measurements)
 REFERENCE = {"sac_steps_per_s": 95.0, "dynamics_steps_per_s": 62.0, "model_rows_per_s": 18_000.0}
 
 
-def estimate_seconds(spec: RunSpec, population: int = 1, device: str = "cpu") -> float:
+def estimate_seconds(spec: RunSpec, population: int = 1, device: str = "cpu",
+                     rates: dict[str, float] | None = None) -> float:
     """The run's share of a population of ``population`` seeds trained together on ``device``:
     gradient steps at the measured population update rate of the run's algorithm, divided by the
     population (RAMBO: SAC's, plus its adversarial model steps at the dynamics rate), plus the model
     rows of every refill (every slot of every step: rollouts compute all B x h rows, so early
     terminations save nothing) at the rates of the run's precisions. A model-free baseline: its
-    gradient steps only (its own rate, fp32)."""
+    gradient steps only (its own rate, fp32). ``rates``: default :func:`rates_for_estimate`'s."""
     from ocean_bench.config import MODEL_FREE
     from ocean_bench.train import resolved_settings
 
-    rates = measured_rates(device, population=population)
+    rates = rates if rates is not None else rates_for_estimate(device, population)[0]
     if spec.agent.algo in MODEL_FREE:
         return spec.total_steps / rates[f"{spec.agent.algo}_steps_per_s"] / population
     settings = resolved_settings(spec)

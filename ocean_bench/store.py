@@ -94,6 +94,25 @@ def read_manifest(root: Path, suite: str, run_id: str) -> dict | None:
     return man
 
 
+def previous_manifest(root: Path, suite: str, run_id: str) -> dict | None:
+    """The manifest a run had before it starts again: its own (an interrupted or failed run), else the
+    newest readable one :func:`move_aside` kept of it (a damaged run trained again); None if neither."""
+    try:
+        man = read_manifest(root, suite, run_id)
+    except DamagedRun:
+        man = None
+    if man is not None:
+        return man
+    for path in sorted((Path(root) / suite / "_damaged").glob(f"{run_id}.*/_manifests-{run_id}.json"), reverse=True):
+        try:
+            man = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(man, dict):
+            return man
+    return None
+
+
 def read_run(path: Path) -> pd.DataFrame:
     """One run's rows; :class:`DamagedRun` unless the file is readable Parquet with a final row."""
     try:

@@ -47,9 +47,17 @@ from ocean_bench.dynamics.train import get_ensemble
 from ocean_bench.envs import eval_env_spec, termination_fn
 from ocean_bench.evaluate import EnvPool, evaluate
 from ocean_bench.population import member_state, merge_states
+from ocean_bench.record import COLUMNS, compute_record
 from ocean_bench.rng import SeedGenerators
 from ocean_bench.rollout import make_rollout
-from ocean_bench.store import StoreWriteError, check_writable, write_manifest, write_run, write_samples
+from ocean_bench.store import (
+    StoreWriteError,
+    check_writable,
+    previous_manifest,
+    write_manifest,
+    write_run,
+    write_samples,
+)
 
 LOSS_KEYS = ("actor_loss", "critic_loss", "alpha", "q_mean")
 #: per-step diagnostics only some agents return (COMBO's conservative gap and its multiplier); NaN otherwise
@@ -114,10 +122,17 @@ def git_sha() -> str | None:
         return None
 
 
-def base_manifest(spec: RunSpec) -> dict:
-    return {"run_id": spec.run_id, "suite": spec.suite, "config": spec.to_dict(), "config_hash": spec.config_hash,
-            "versions": versions(), "git_sha": git_sha(), "host": socket.gethostname(), "status": "running",
-            "error": None, "started": time.time()}
+def base_manifest(spec: RunSpec, previous: dict | None = None) -> dict:
+    """A starting run's manifest. ``record``: what its numbers depend on beyond the config
+    (:func:`ocean_bench.record.compute_record`). ``previous``: the manifest this run had before (it
+    resumes, or is trained again); its ``record`` and ``population`` are kept beside the new ones."""
+    man = {"run_id": spec.run_id, "suite": spec.suite, "config": spec.to_dict(), "config_hash": spec.config_hash,
+           "versions": versions(), "git_sha": git_sha(), "host": socket.gethostname(), "status": "running",
+           "error": None, "started": time.time(), "record": compute_record(spec.device)}
+    if previous and previous.get("record"):
+        man["previous_record"] = previous["record"]
+        man["previous_population"] = previous.get("population")
+    return man
 
 
 def checkpoint_path(root: Path, spec: RunSpec) -> Path:
@@ -172,7 +187,9 @@ def run_population(specs: list[RunSpec], results_root: Path,
     keep_freed_memory()  # rollouts' large temporaries are reused, not mapped anew at every model step
     manifests = {}
     for spec in specs:
-        manifests[spec.run_id] = base_manifest(spec) | {"pid": os.getpid(), "population": [s.seed for s in specs]}
+        previous = previous_manifest(results_root, spec.suite, spec.run_id)
+        manifests[spec.run_id] = base_manifest(spec, previous) | {"pid": os.getpid(),
+                                                                  "population": [s.seed for s in specs]}
         write_manifest(results_root, spec.suite, spec.run_id, manifests[spec.run_id])
     ckpts = [checkpoint_path(results_root, s) for s in specs]
     try:
@@ -493,7 +510,7 @@ def state_samples(real: ReplayBuffer, fake: ReplayBuffer, rng: SeedGenerators,
 
 
 def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, dyn_record, wall, settings) -> dict:
-    r = spec.rollout
+    r, record = spec.rollout, compute_record(spec.device)
     return {
         "run_id": spec.run_id, "suite": spec.suite, "task": spec.data.task, "algo": spec.agent.algo,
         "rollout": spec.rollout_name, "n": r.n, "delta": str(r.delta), "u_T": str(r.u_T), "selection": r.selection,
@@ -510,5 +527,6 @@ def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, d
         **{f"rollout_{k}": v for k, v in roll.items()},
         "dynamics_holdout_mse": float(np.mean(dyn_record["holdout_mse"])) if dyn_record else math.nan,
         "wall_time_s": wall,
+        **{col: record[k] for k, col in COLUMNS.items()},
     }
 

@@ -3,6 +3,7 @@
 import textwrap
 
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from ocean_bench import OceanBenchError
@@ -172,9 +173,10 @@ def test_auto_source_is_resolved_into_the_run_id(tmp_path, monkeypatch, capsys):
     assert hopper.isdisjoint({sp.run_id for sp in again})
 
 
-def test_bench_prints_the_throughput_table():
-    from ocean_bench.estimate import _model_rates, measured_rates
+def test_bench_prints_the_throughput_table_and_keeps_its_rates(tmp_path, monkeypatch):
+    from ocean_bench.estimate import _model_rates, kept_rates, measured_rates
 
+    monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path))  # the kept rates must not reach other tests
     measured_rates.cache_clear()
     _model_rates.cache_clear()
     res = CliRunner().invoke(app, ["bench", "--seconds", "0.05", "--population", "2"])  # P = 8: ~40 s
@@ -186,6 +188,11 @@ def test_bench_prints_the_throughput_table():
     # the rates the command measured (the cache's key is the command's call), not measured again
     assert all(v > 0 for v in measured_rates("cpu", 0.05, population=1).values())
     assert measured_rates.cache_info().hits >= 1
+    for p in (1, 2):
+        entry = kept_rates("cpu", p)
+        assert entry["torch_threads"] == torch.get_num_threads() and entry["load_per_core"] >= 0
+        assert entry["measured"][:4].isdigit() and entry["rates"]["sac_steps_per_s"] > 0
+    assert "kept in" in res.output
 
 
 def test_cost_estimate_uses_the_rates_of_the_runs_precisions(monkeypatch):
@@ -350,3 +357,61 @@ def test_figure3_suite_expands_to_the_four_panels(tmp_path, monkeypatch):
     want |= {(t, "rambo", "ocean", "mean", "0.5", "max_aleatoric", s): {1_000_000} for s in ("median", "random")}
     assert {k: st for k, (_, st) in got.items()} == want
     assert all(seeds == list(range(8)) for seeds, _ in got.values())
+
+
+def _fake_rates(value):
+    from ocean_bench.estimate import RATE_KEYS
+
+    return dict.fromkeys(RATE_KEYS, value)
+
+
+def test_a_dry_run_uses_the_kept_rates_and_says_where_they_came_from(tmp_path, monkeypatch):
+    from ocean_bench import estimate
+
+    monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path))
+    estimate.keep_rates("cpu", 1, _fake_rates(100.0), load=0.05)
+
+    def no_measuring(*a, **k):
+        raise AssertionError("a dry run measured though rates are kept")
+
+    monkeypatch.setattr(estimate, "measured_rates", no_measuring)
+    monkeypatch.setattr(estimate, "load_per_core", lambda: 3.0)  # the load of the moment does not matter
+    rates, line = estimate.rates_for_estimate("cpu", 1)
+    assert rates == _fake_rates(100.0)
+    assert "kept by `ocean-bench bench`" in line and "load 0.05 per core" in line
+    res = CliRunner().invoke(app, ["run", "suite", "smoke", "--dry-run", "--population", "1"])
+    assert res.exit_code == 0, res.output
+    assert "P = 1: rates kept by `ocean-bench bench`" in " ".join(res.output.split())
+
+
+def test_a_dry_run_measures_only_when_none_are_kept_and_flags_a_high_load(tmp_path, monkeypatch):
+    from ocean_bench import estimate
+
+    monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path))
+    calls = []
+    monkeypatch.setattr(estimate, "measured_rates", lambda *a, **k: calls.append(1) or _fake_rates(50.0))
+    monkeypatch.setattr(estimate, "load_per_core", lambda: 1.5)
+    rates, line = estimate.rates_for_estimate("cpu", 1)
+    assert calls == [1] and rates == _fake_rates(50.0)
+    assert "measured now" in line and "the load was high (1.50 per core)" in line
+    assert estimate.kept_rates("cpu", 1) is None  # a dry run's measurement is not kept
+    monkeypatch.setattr(estimate, "load_per_core", lambda: 0.1)
+    assert "load was high" not in estimate.rates_for_estimate("cpu", 1)[1]
+
+
+def test_kept_rates_of_another_thread_count_or_a_damaged_file_are_not_used(tmp_path, monkeypatch):
+    from ocean_bench import estimate
+
+    monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path))
+    estimate.keep_rates("cpu", 1, _fake_rates(100.0), load=0.0)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(threads + 1)
+        assert estimate.kept_rates("cpu", 1) is None
+    finally:
+        torch.set_num_threads(threads)
+    assert estimate.kept_rates("cpu", 1) is not None
+    estimate.rates_path().write_text("{not json")
+    assert estimate.kept_rates("cpu", 1) is None
+    estimate.keep_rates("cpu", 1, {**_fake_rates(100.0), "sac_steps_per_s": 0.0}, load=0.0)
+    assert estimate.kept_rates("cpu", 1) is None

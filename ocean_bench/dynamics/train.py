@@ -15,6 +15,7 @@ from ocean_bench.config import DynamicsConfig, drop_unchanged, resolve_dynamics
 from ocean_bench.data.dataset import Dataset, cache_dir, read_cache
 from ocean_bench.dynamics.ensemble import EnsembleDynamics
 from ocean_bench.locks import file_lock
+from ocean_bench.record import compute_record
 
 
 def dataset_tensors(ds: Dataset, device: str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
@@ -107,6 +108,7 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
     best = torch.full((E,), 1e10, device=device)  # as OfflineRL-Kit: the first epoch always counts as an improvement
     best_state = {k: v.clone() for k, v in model.state_dict().items()}
     epochs_since, epoch, steps = 0, 0, 0
+    before, now = None, compute_record(device)  # a resumed training keeps the record of its first part
     n_train = len(train_idx)
     member_idx = member_indices(train_idx, E, cfg.bootstrap, gen)
     if checkpoint is not None and checkpoint.exists():
@@ -117,6 +119,7 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
             best, best_state = saved["best"], saved["best_state"]
             epochs_since, epoch, steps = saved["epochs_since"], saved["epoch"], saved["steps"]
             gen.set_state(saved["generator"])
+            before = json.loads(saved["record"]) if "record" in saved else None
     while True:
         order = torch.stack([member_idx[i, torch.randperm(n_train, generator=gen).to(device)] for i in range(E)])
         for b in range(0, n_train, bs):
@@ -142,7 +145,8 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
         if checkpoint is not None and epoch % CHECKPOINT_EPOCHS == 0:
             torch_save_atomic({"model": model.state_dict(), "opt": opt.state_dict(), "best": best,
                                "best_state": best_state, "epochs_since": epochs_since, "epoch": epoch,
-                               "steps": steps, "generator": gen.get_state()}, checkpoint)
+                               "steps": steps, "generator": gen.get_state(),
+                               "record": json.dumps(before or now)}, checkpoint)
     # restore each member's best snapshot; the shared logvar bounds and scaler stay as trained
     state = model.state_dict()
     for name, value in best_state.items():
@@ -152,7 +156,9 @@ def train_ensemble(ds: Dataset, cfg: DynamicsConfig, seed: int, obs_dim: int, ac
     final = holdout_mse(model, hold_in, hold_tg)
     model.elites.copy_(torch.argsort(final)[: cfg.num_elites].sort().values)
     record = {"epochs": epoch, "train_steps": steps, "holdout_mse": final.tolist(),
-              "elites": model.elites.tolist()}
+              "elites": model.elites.tolist(), "record": now}
+    if before is not None and before != now:  # resumed under another thread count, CPU or version
+        record["record_before_resume"] = before
     return model, record
 
 

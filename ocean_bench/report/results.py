@@ -20,6 +20,8 @@ import pandas as pd
 
 from ocean_bench import OceanBenchError
 from ocean_bench.config import RolloutConfig
+from ocean_bench.record import COLUMNS as RECORD_COLUMNS
+from ocean_bench.record import describe_mixed, distinct
 from ocean_bench.report.paper import ALGO_LABELS, norm_value
 from ocean_bench.store import read_suite, samples_path
 
@@ -219,7 +221,11 @@ def load_results(root: Path, suite: str, profile: str | None = None, warn=None) 
         # each row holds the mean over the refills since the previous row: weight rows by their steps
         gap = g["step"].astype(float).diff().fillna(g["step"].iloc[0]).to_numpy()
         roll = {c: _weighted(g[c], gap) if c in g else float("nan") for c in ("rollout_length", *ROLLOUT_STATS)}
+        cols = [c for c in RECORD_COLUMNS.values() if c in g]
+        records = [dict(zip([c.removeprefix("record_") for c in cols], r))
+                   for r in g[cols].drop_duplicates().itertuples(index=False)] if cols else []
         runs.append({"run_id": run_id, "seed": int(f["seed"]), "key": f["key"], "profile": f["profile"],
+                     "records": records,
                      "data_source": f["data_source"], "data_fingerprint": f["data_fingerprint"],
                      # the env the run was evaluated on, e.g. "Walker2d-v4 (walker2d.xml)"
                      "eval_env": (f"{f['eval_env_id']} ({f['eval_model_file']})"
@@ -236,6 +242,12 @@ def load_results(root: Path, suite: str, profile: str | None = None, warn=None) 
     dup = runs_df.groupby(["key", "seed"]).size()
     for (k, seed), count in dup[dup > 1].items():
         notes.append(f"{k.task} {k.method()} seed {seed}: {count} runs with different configs; all counted")
+    for key in dict.fromkeys(runs_df["key"]):
+        cell = runs_df[[k == key for k in runs_df["key"]]]
+        mixed = distinct([r for records in cell["records"] for r in records])
+        if mixed:
+            notes.append(f"{key.task} {key.method()}: its runs ran under different records ({describe_mixed(mixed)}); "
+                         "a run id's numbers are bit-identical only under one record")
     expected, description = _expected(suite, profile, notes)
     return SuiteResults(suite=suite, root=root, profile=profile, runs=runs_df,
                         curves=pd.concat(curves, ignore_index=True), expected=expected,

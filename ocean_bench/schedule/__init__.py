@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ocean_bench import OceanBenchError, write_atomic
 from ocean_bench.config import RunSpec, population_key
-from ocean_bench.store import DamagedRun, read_manifest, read_run, run_path, write_manifest
+from ocean_bench.store import DamagedRun, previous_manifest, read_manifest, read_run, run_path, write_manifest
 
 STATES = ("done", "running", "interrupted", "failed", "damaged", "missing")
 
@@ -78,6 +78,19 @@ def run_state(root: Path, spec: RunSpec) -> RunState:
     return RunState(spec.run_id, "damaged", f"manifest of {spec.run_id} has an unknown status {status!r}")
 
 
+def run_records(root: Path, spec: RunSpec) -> list[dict]:
+    """The compute records (:mod:`ocean_bench.record`) a run's numbers came from: its manifest's, and the
+    one before a resume from a checkpoint; [] when its manifest has none or cannot be read."""
+    try:
+        man = read_manifest(root, spec.suite, spec.run_id) or {}
+    except DamagedRun:
+        return []
+    records = [man["record"]] if isinstance(man.get("record"), dict) else []
+    if (man.get("resumed_from_step") or 0) > 0 and isinstance(man.get("previous_record"), dict):
+        records.append(man["previous_record"])
+    return records
+
+
 def progress_path(root: Path, spec: RunSpec) -> Path:
     return Path(root) / spec.suite / "_progress" / f"{spec.run_id}.json"
 
@@ -127,6 +140,77 @@ def group_populations(specs: list[RunSpec], k: int | None = None) -> list[list[R
         size = max(1, min(max_population(members[0]), k if k is not None else sys.maxsize))
         out += [members[i:i + size] for i in range(0, len(members), size)]
     return out
+
+
+def recorded_populations(root: Path, populations: list[list[RunSpec]], explicit: bool) -> tuple[list[list[RunSpec]],
+                                                                                            list[str]]:
+    """Populations that keep each resumed or retrained run with the seeds its previous manifest recorded
+    training beside (default, ``explicit`` False: a population splits into its recorded groups), and the
+    warning lines for runs whose grouping changes (``explicit``: ``--population`` asked for it)."""
+    out, warnings = [], []
+    todo: dict[str, set[int]] = {}  # per cell, the seeds that train now
+    for pop in populations:
+        for sp in pop:
+            todo.setdefault(population_key(sp), set()).add(sp.seed)
+    for pop in populations:
+        recorded = {}
+        for sp in pop:
+            prev = (previous_manifest(root, sp.suite, sp.run_id) or {}).get("population")
+            recorded[sp.run_id] = tuple(prev) if isinstance(prev, list) and prev else None
+        groups: dict = {}
+        for sp in pop:
+            groups.setdefault(recorded[sp.run_id] if not explicit else None, []).append(sp)
+        parts = list(groups.values())
+        for part in parts:
+            seeds = tuple(sp.seed for sp in part)
+            for sp in part:
+                rec = recorded[sp.run_id]
+                if rec is not None and set(seeds) != set(rec) & todo[population_key(sp)]:
+                    warnings.append(f"{sp.run_id} trained in a population of seeds {list(recorded[sp.run_id])} "
+                                    f"before; it continues in one of seeds {list(seeds)}")
+        out += parts
+    return out, warnings
+
+
+def threads_of_runs(populations: list[list[RunSpec]], threads: int | list[int]) -> dict[str, int]:
+    """run_id -> the torch threads of its population: ``threads`` for all, or one per population."""
+    per_pop = threads if isinstance(threads, list) else [threads] * len(populations)
+    if len(per_pop) != len(populations):
+        raise ValueError(f"{len(per_pop)} thread counts for {len(populations)} populations")
+    return {sp.run_id: max(1, int(t)) for pop, t in zip(populations, per_pop) for sp in pop}
+
+
+def plan_threads(root: Path, populations: list[list[RunSpec]], requested: int | None,
+                 default: int) -> tuple[list[int], list[str]]:
+    """The torch threads of each population, and the warning lines to print before any work starts.
+
+    A run that resumes or is trained again (it has a previous manifest, :func:`previous_manifest`)
+    continues by default with the thread count its manifest recorded, so that its numbers are the ones
+    it would have had; an explicit ``requested`` that differs is honoured, with a warning. A previous
+    record of another CPU model, device or library version is warned about (that cannot be chosen).
+    A population whose members recorded different thread counts takes its first member's."""
+    from ocean_bench.record import compute_record, differences
+
+    now = compute_record()
+    out, warnings = [], []
+    for pop in populations:
+        before = {sp.run_id: (previous_manifest(root, sp.suite, sp.run_id) or {}).get("record") for sp in pop}
+        recorded = [r["torch_threads"] for r in before.values() if r and isinstance(r.get("torch_threads"), int)]
+        threads = requested if requested is not None else (recorded[0] if recorded else default)
+        out.append(threads)
+        for sp in pop:
+            rec = before[sp.run_id]
+            if not rec:
+                continue
+            if rec.get("torch_threads") not in (None, threads):
+                why = "as --threads asks" if requested is not None else "as its population's first run recorded"
+                warnings.append(f"{sp.run_id} ran with {rec['torch_threads']} torch threads before; it continues "
+                                f"with {threads} {why}: its numbers from here on are another sample")
+            other = [d for d in differences(rec, now) if not d.startswith("torch_threads")]
+            if other:
+                warnings.append(f"{sp.run_id} ran under another record before ({'; '.join(other)}): its numbers "
+                                "from here on are another sample")
+    return out, warnings
 
 
 def mark_failed(root: Path, spec: RunSpec, error: str) -> None:

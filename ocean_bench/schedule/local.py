@@ -14,7 +14,7 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from ocean_bench.config import RunSpec
-from ocean_bench.schedule import execute_population, mark_failed, run_state
+from ocean_bench.schedule import execute_population, mark_failed, run_state, threads_of_runs
 
 
 def threads_per_worker(workers: int) -> int:
@@ -46,7 +46,7 @@ def _workers_stop_with_us(pool: ProcessPoolExecutor):
             signal.signal(signal.SIGTERM, previous)
 
 
-def run_local(populations: list[list[RunSpec]], root: Path, workers: int = 1, threads: int | None = None,
+def run_local(populations: list[list[RunSpec]], root: Path, workers: int = 1, threads: int | list[int] | None = None,
               on_event: Callable[[str, RunSpec, str | None], None] | None = None,
               poll: Callable[[], None] | None = None) -> dict[str, str]:
     """Run ``populations`` (:func:`~ocean_bench.schedule.group_populations` of the runs not done; one
@@ -55,11 +55,12 @@ def run_local(populations: list[list[RunSpec]], root: Path, workers: int = 1, th
 
     ``on_event(kind, spec, error)`` is called per run with kind "start" | "done" | "failed" | "skipped";
     ``poll()`` about twice a second while populations are in flight (for live progress). ``threads``:
-    torch threads per population (default: cores / workers). A worker that dies (killed, out of memory)
+    torch threads per population (default: cores / workers), or a list of one per population
+    (:func:`~ocean_bench.schedule.plan_threads`). A worker that dies (killed, out of memory)
     fails only the runs of the population it was working on that it had started (the others are
     retried); the pool is rebuilt for the rest."""
     event = on_event or (lambda kind, spec, err: None)
-    threads = threads or threads_per_worker(workers)
+    of_run = threads_of_runs(populations, threads or threads_per_worker(workers))
     results: dict[str, str] = {}
     todo = [list(pop) for pop in populations if pop]
     ctx = mp.get_context("spawn")
@@ -74,7 +75,7 @@ def run_local(populations: list[list[RunSpec]], root: Path, workers: int = 1, th
                 # keep exactly `workers` populations in flight, so "start" means a worker has taken them
                 while queue and len(in_flight) < workers and not broken:
                     pop = queue.pop(0)
-                    in_flight[pool.submit(execute_population, pop, str(root), threads)] = pop
+                    in_flight[pool.submit(execute_population, pop, str(root), of_run[pop[0].run_id])] = pop
                     for spec in pop:
                         event("start", spec, None)
                 done, _ = wait(set(in_flight), timeout=0.5, return_when=FIRST_COMPLETED)

@@ -12,15 +12,17 @@ from pathlib import Path
 
 from ocean_bench import OceanBenchError
 from ocean_bench.config import RunSpec
-from ocean_bench.schedule import execute_population, run_state
+from ocean_bench.schedule import execute_population, run_state, threads_of_runs
 
 
-def run_ray(populations: list[list[RunSpec]], root: Path, address: str | None = None, cpus_per_run: int = 1,
+def run_ray(populations: list[list[RunSpec]], root: Path, address: str | None = None,
+            cpus_per_run: int | list[int] = 1,
             on_event: Callable[[str, RunSpec, str | None], None] | None = None,
             poll: Callable[[], None] | None = None) -> dict[str, str]:
-    """:func:`~ocean_bench.schedule.local.run_local`'s contract, one Ray task of ``cpus_per_run`` CPUs per
-    population; a task whose worker dies fails the members of its population that are not done. ``address``: None starts
-    a local instance; "auto" or "host:port" joins an existing cluster."""
+    """:func:`~ocean_bench.schedule.local.run_local`'s contract, one Ray task of ``cpus_per_run`` CPUs (and torch
+    threads) per population, or a list of one per population; a task whose worker dies fails the members of
+    its population that are not done. ``address``: None starts a local instance; "auto" or
+    "host:port" joins an existing cluster."""
     try:
         import ray
     except ImportError:
@@ -38,10 +40,12 @@ def run_ray(populations: list[list[RunSpec]], root: Path, address: str | None = 
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise OceanBenchError(f"cannot connect to Ray at {address or 'a new local instance'}: {exc}") from None
     try:
-        task = ray.remote(num_cpus=cpus_per_run, max_retries=0)(execute_population)
+        of_run = threads_of_runs(populations, cpus_per_run)
         refs = {}
         for pop in populations:
-            refs[task.remote(pop, str(Path(root).resolve()), cpus_per_run)] = pop
+            cpus = of_run[pop[0].run_id]
+            task = ray.remote(num_cpus=cpus, max_retries=0)(execute_population)
+            refs[task.remote(pop, str(Path(root).resolve()), cpus)] = pop
             for spec in pop:
                 event("start", spec, None)
         results: dict[str, str] = {}

@@ -52,12 +52,14 @@ def _number_or(value: str, word: str, name: str) -> float | str:
 
 @run_app.command("single")
 def run_single(
-    task: str = typer.Option("hopper-random-v2", help="D4RL task name, e.g. hopper-medium-replay-v2."),
+    task: str = typer.Option("hopper-random-v2", help="D4RL task name (e.g. hopper-medium-replay-v2) or Minari "
+                                                      "dataset id (e.g. mujoco/hopper/simple-v0)."),
     algo: str = typer.Option("mopo", help="Base algorithm."),
     rollout: str = typer.Option("mbpo", help="Rollout strategy: mbpo | ocean | noise | truncation."),
     seed: int = typer.Option(0),
     profile: str = typer.Option("smoke", help="paper | mini | evidence | smoke | ci | test."),
-    source: str = typer.Option("builtin", help="Data source."),
+    source: str = typer.Option(None, help="Data source: builtin | d4rl | minari | auto (default: minari for a "
+                                          "Minari dataset id, else builtin)."),
     delta: str = typer.Option("0.5", help="Exploration noise std delta, or 'random'."),
     u_t: str = typer.Option("mean", "--u-t", help="State-evaluation threshold u_T, or 'mean'."),
     selection: str = typer.Option("min", help="min | median | random."),
@@ -81,11 +83,14 @@ def run_single(
 ) -> None:
     """Train one run and write results/<suite>/runs/<run_id>.parquet."""
     from ocean_bench.config import AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec, override
+    from ocean_bench.data.tasks import is_minari_id
     from ocean_bench.profiles import apply_profile
     from ocean_bench.store import check_writable
     from ocean_bench.suites import resolve_sources
     from ocean_bench.train import run
 
+    if source is None:
+        source = "minari" if is_minari_id(task) else "builtin"
     try:
         spec = RunSpec(
             data=DataSpec(task=task, source=source),
@@ -99,11 +104,13 @@ def run_single(
             seed=seed, device=device)
         spec = override(apply_profile(spec, profile), total_steps=steps)
         (spec,) = resolve_sources([spec])
+        check_data([spec])
         check_writable(results, spec.suite)
     except OceanBenchError as exc:
         _fail(exc)
     console.print(f"[bold]{spec.run_id}[/]  " + escape(f"task={task} algo={algo} rollout={spec.rollout_name} "
                                                           f"profile={profile}"))
+    console.print(escape(settings_line(spec)), highlight=False, soft_wrap=True)
     columns = [TextColumn("{task.description:<9}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TimeRemainingColumn()]
     with Progress(*columns, console=console, disable=not sys.stdout.isatty()) as bar:
@@ -123,6 +130,32 @@ def run_single(
         f"done {spec.run_id}: normalized score {last.normalized_score_mean:.1f} "
         f"(std {last.normalized_score_std:.1f}, {int(last.eval_episodes)} episodes) after {int(last.step)} steps, "
         f"{last.wall_time_s:.0f}s -> {results / spec.suite / 'runs' / (spec.run_id + '.parquet')}")
+
+
+def check_data(specs) -> None:
+    """One-line error, before anything is written, when a Minari dataset the specs read is absent or unusable."""
+    from ocean_bench.data import check_minari_data
+
+    for task in sorted({sp.data.task for sp in specs if sp.data.source == "minari"}):
+        check_minari_data(task)
+
+
+def settings_line(spec) -> str:
+    """The per-task settings of ``spec`` and where they come from, e.g. ``mujoco/hopper/simple-v0 mopo:
+    rollout_length 5, penalty_coef 5.0 (OfflineRL-Kit's hopper-medium-v2 row)``."""
+    from ocean_bench.train import resolved_settings
+
+    st = resolved_settings(spec)
+    keys = [k for k in ("rollout_length", "penalty_coef", "cql_weight", "adv_weight") if k in st]
+    a = spec.agent
+    given = {"rollout_length": a.rollout_length, "penalty_coef": a.penalty_coef, "cql_weight": a.cql_weight,
+             "adv_weight": a.adv_weight}
+    src = st.get("hparams_from")
+    where = (f"OfflineRL-Kit's {src} row" if src else "the algorithm's default")
+    given_keys = [k for k in keys if given.get(k) is not None]
+    if given_keys:
+        where += f"; {', '.join(given_keys)} set by the run"
+    return f"{spec.data.task} {a.algo}: " + ", ".join(f"{k} {st[k]}" for k in keys) + f" ({where})"
 
 
 def _cell_label(spec) -> str:
@@ -190,6 +223,7 @@ def run_suite(
         return
     states = {sp.run_id: run_state(results, sp) for sp in specs}
     try:
+        check_data([sp for sp in specs if states[sp.run_id].state != "done"])
         check_writable(results, s.name)
         for sp in specs:
             if states[sp.run_id].state == "damaged":
@@ -328,6 +362,10 @@ def _print_matrix(s, specs, pops: list[list]) -> None:
         table.add_row(task, algo, strat, label, ",".join(str(g.seed) for g in group),
                       _sizes([size[g.run_id] for g in group if g.run_id in first]), f"{group[0].total_steps:,}")
     console.print(table)
+    lines = dict.fromkeys(settings_line(sp) for sp in specs)
+    console.print("per-task settings:\n" + "\n".join(f"  {escape(line)}" for line in lines), highlight=False,
+                  soft_wrap=True)
+    _print_missing_minari(specs)
     total_steps = sum(sp.total_steps for sp in specs)
     dev = specs[0].device
 
@@ -349,6 +387,19 @@ def _print_matrix(s, specs, pops: list[list]) -> None:
         rest = [sp for sp in specs if sp.agent.algo not in MODEL_FREE]
         if rest:
             console.print(f"  model-based runs: {len(rest)} runs, {cost(rest):.1f} {unit}-hours")
+
+
+def _print_missing_minari(specs) -> None:
+    """The Minari datasets the specs read that are not under the Minari root, each with its fetch command."""
+    from ocean_bench.data.minari import minari_id, minari_present, minari_root
+
+    missing = sorted({minari_id(sp.data.task) for sp in specs
+                      if sp.data.source == "minari" and not minari_present(sp.data.task)})
+    if missing:
+        console.print(escape(f"missing Minari datasets ({len(missing)}, not under {minari_root()}); fetch each "
+                             "before running:"), highlight=False, soft_wrap=True)
+        for did in missing:
+            console.print(escape(f"  ocean-bench data fetch {did}"), highlight=False, soft_wrap=True)
 
 
 @app.command("status")

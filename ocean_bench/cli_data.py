@@ -135,13 +135,73 @@ def data_list(
         for row in rows:
             table.add_row(task, *row)
     console.print(table)
+    _minari_table(problems)
     for p in problems:
         err_console.print(f"[yellow]warning:[/] {escape(p)}", highlight=False, soft_wrap=True)
 
 
+def _ref_text(ref: dict | None) -> str:
+    return "D4RL's constants" if ref is None else f"[{ref['min']:g}, {ref['max']:g}]"
+
+
+def minari_facts(dataset_id: str) -> tuple[dict, list[str]]:
+    """What ``data list`` and ``data info`` show of a local Minari dataset ({id, env, steps, episodes,
+    ref, eval_env}, each a string) and its problems (warnings, one line each). Never raises."""
+    from ocean_bench.data.minari import env_spec_problem, minari_data_dir, read_metadata
+    from ocean_bench.data.tasks import get_task, recorded_env_spec, score_reference
+    from ocean_bench.envs import eval_env_spec
+
+    facts = {"id": dataset_id, "env": "-", "steps": "-", "episodes": "-", "ref": "-", "eval_env": "-"}
+    problems: list[str] = []
+    try:
+        meta = read_metadata(minari_data_dir(dataset_id))
+    except OceanBenchError as exc:
+        return facts, [str(exc)]
+    spec = recorded_env_spec(meta)
+    facts["env"] = spec["id"] if spec else "none recorded"
+    facts["steps"] = f"{meta['total_steps']:,}" if isinstance(meta.get("total_steps"), int) else "?"
+    facts["episodes"] = f"{meta['total_episodes']:,}" if isinstance(meta.get("total_episodes"), int) else "?"
+    try:
+        facts["ref"] = _ref_text(score_reference(meta, dataset_id))
+    except OceanBenchError as exc:
+        problems.append(str(exc))
+    if (problem := env_spec_problem(meta)) is not None:
+        problems.append(f"Minari dataset {dataset_id}: {problem}; a run on it is refused")
+    try:
+        get_task(dataset_id)
+        env = eval_env_spec(dataset_id, "minari", spec)
+        facts["eval_env"] = f"{env.env_id} ({env.model_file})"
+        if spec is None and problem is None:
+            problems.append(f"Minari dataset {dataset_id}: metadata.json records no env_spec; runs evaluate on "
+                            f"{env.env_id}")
+    except OceanBenchError as exc:
+        problems.append(f"{exc}; a run on it is refused")
+    return facts, problems
+
+
+def _minari_table(problems: list[str]) -> None:
+    """The Minari datasets present under the Minari root (every id, D4RL-named or not)."""
+    from ocean_bench.data.minari import local_minari_ids, minari_root
+
+    ids = local_minari_ids()
+    table = Table(title=f"Minari datasets under {minari_root()} (ref: the reference scores runs normalize against)",
+                  box=box.SIMPLE_HEAD, pad_edge=False, padding=(0, 1, 0, 0))
+    for col in ("id", "env", "steps", "episodes", "ref", "eval env"):
+        table.add_column(col, no_wrap=col in ("id", "env", "ref"),
+                         justify="right" if col in ("steps", "episodes") else "left")
+    for did in ids:
+        facts, probs = minari_facts(did)
+        problems.extend(probs)
+        table.add_row(*(escape(facts[k]) for k in ("id", "env", "steps", "episodes", "ref", "eval_env")))
+    if not ids:
+        table.caption = escape("none; fetch one with `ocean-bench data fetch mujoco/hopper/simple-v0`")
+    console.print(table)
+
+
 @data_app.command("info")
 def data_info(
-    task: str = typer.Argument(..., help="D4RL task name, e.g. hopper-medium-replay-v2."),
+    task: str = typer.Argument(..., help="D4RL task name (e.g. hopper-medium-replay-v2) or Minari dataset id "
+                                         "(e.g. mujoco/hopper/simple-v0)."),
     source: str = typer.Option("auto", help="builtin | d4rl | minari | auto."),
     size: int = typer.Option(None, help="Transitions of the built-in dataset (default: the full size)."),
     rebuild: bool = typer.Option(False, "--rebuild", help="Generate an unreadable cached built-in set again."),
@@ -166,16 +226,36 @@ def data_info(
         table.add_row(name, str(tuple(arr.shape)), str(arr.dtype))
     console.print(table)
     returns = ds.episode_returns()
-    scores = info.normalize(returns)
+    scored = info.scored_with(ds.meta.get("score_reference"))
+    scores = scored.normalize(returns)
     console.print(f"transitions {len(ds):,}  episodes {len(returns):,}  terminals {int(ds.terminals.sum()):,}  "
                   f"timeouts {int(ds.timeouts.sum()):,}", highlight=False)
     console.print(f"episode return mean {returns.mean():.1f}  std {returns.std():.1f}  min {returns.min():.1f}  "
                   f"max {returns.max():.1f}", highlight=False)
-    console.print(f"normalized score (D4RL ref min/max) mean {scores.mean():.1f}  min {scores.min():.1f}  "
-                  f"max {scores.max():.1f}", highlight=False)
+    ref = ("D4RL ref min/max" if scored.reference == "d4rl" else "the dataset's Minari ref_min_score/ref_max_score")
+    console.print(f"normalized score ({ref} {scored.ref_min:g} / {scored.ref_max:g}) mean {scores.mean():.1f}  "
+                  f"min {scores.min():.1f}  max {scores.max():.1f}", highlight=False)
     for key, value in ds.meta.items():
         if isinstance(value, (str, int, float, bool)) or value is None:
             console.print(f"{key}: {value}", highlight=False, soft_wrap=True)
+    if ds.source == "minari":
+        _print_minari(ds)
+
+
+def _print_minari(ds) -> None:
+    """The Minari facts of ``ds``'s dataset, the env spec its metadata records, and its problems as warnings."""
+    from ocean_bench.data.minari import minari_data_dir, minari_id, read_metadata
+
+    did = minari_id(ds.task)
+    facts, problems = minari_facts(did)
+    console.print(escape(f"minari: id {did}  env {facts['env']}  steps {facts['steps']}  episodes "
+                         f"{facts['episodes']}  ref scores {facts['ref']}  eval env {facts['eval_env']}"),
+                  highlight=False, soft_wrap=True)
+    meta = read_metadata(minari_data_dir(did))
+    for key in ("env_spec", "eval_env_spec"):
+        console.print(escape(f"{key}: {meta.get(key)}"), highlight=False, soft_wrap=True)
+    for p in problems:
+        err_console.print(f"[yellow]warning:[/] {escape(p)}", highlight=False, soft_wrap=True)
 
 
 @data_app.command("fetch")

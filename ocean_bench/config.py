@@ -189,10 +189,13 @@ class DataSpec:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        from ocean_bench.data.tasks import SOURCES
+        from ocean_bench.data.tasks import SOURCES, is_minari_id
 
         if self.source not in SOURCES:
             raise OceanBenchError(f"unknown data source {self.source!r}; valid: {', '.join(SOURCES)}")
+        if is_minari_id(self.task) and self.source not in ("minari", "auto"):
+            raise OceanBenchError(f"task {self.task} is a Minari dataset id: its data source must be minari "
+                                  f"(or auto), got {self.source!r}")
         check_ranges("data", self)
 
 
@@ -478,7 +481,11 @@ class RunSpec:
 
     @property
     def run_id(self) -> str:
-        task = self.data.task.replace("-v2", "")
+        """``hopper-random-mopo-ocean-s0-<hash>``; a Minari id's slashes become dashes
+        (``mujoco-hopper-simple-v0-mopo-ocean-s0-<hash>``)."""
+        from ocean_bench.data.tasks import is_minari_id
+
+        task = self.data.task.replace("/", "-") if is_minari_id(self.data.task) else self.data.task.replace("-v2", "")
         return f"{task}-{self.agent.algo}-{self.rollout_name}-s{self.seed}-{self.config_hash}"
 
 

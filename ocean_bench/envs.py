@@ -114,7 +114,7 @@ def _env(env_id: str, kwargs: dict, what: str) -> EvalEnv:
 def eval_env_spec(task: str, source: str, recorded: dict | None = None) -> EvalEnv:
     """The env that made ``source``'s data for ``task`` (rules in the module docstring).
     ``recorded``: a Minari dataset's env spec, {"id": str, "kwargs": dict} (see
-    :func:`ocean_bench.data.minari.minari_env_spec`), None when it records none."""
+    :func:`ocean_bench.data.tasks.recorded_env_spec`), None when it records none."""
     info = get_task(task)
     _, name, latest = parse_env_id(info.gym_id)
     if source == "builtin":

@@ -39,8 +39,8 @@ def evaluate(act_fn, task: TaskInfo, episodes: int, seeds: list[int], env: EvalE
     other policies'.
 
     Returns one dict per policy, in ``seeds`` order: return_mean/std, length_mean,
-    normalized_mean/std (D4RL score x 100) and normalized_episodes: a tuple of the episodes'
-    scores, in episode order."""
+    normalized_mean/std (``task.normalize``: x 100 against its reference) and normalized_episodes: a
+    tuple of the episodes' scores, in episode order."""
     n_pol = len(seeds)
     own = isinstance(env, EvalEnv)
     pool = EnvPool(env) if own else env

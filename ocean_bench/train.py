@@ -323,7 +323,11 @@ def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path]) -> list[tuple
     ds = load_dataset(spec.data, rebuild=True)  # an unreadable cache file is generated again, under its lock
     # the dynamics holdout needs >= 1 row and so does its training split; a model-free run, 2 rows
     ds.check_trainable(2 if model_free else math.ceil(1 / dyn_cfg.holdout_ratio) + 1)
+    if ds.meta.get("env_spec_problem"):
+        raise OceanBenchError(f"Minari dataset {task.name}: {ds.meta['env_spec_problem']}; runs need the env "
+                              f"that made the data")
     eval_env = eval_env_spec(task.name, ds.source, ds.meta.get("env_spec"))  # the env that made the data
+    task = task.scored_with(ds.meta.get("score_reference"))  # a Minari dataset's own reference scores
     report("data", 1, 1)
 
     if model_free:
@@ -430,6 +434,7 @@ def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path]) -> list[tuple
         extra = {"samples": samples[p],
                  "data": {"source": ds.source, "fingerprint": ds.fingerprint, "transitions": len(ds)},
                  "eval_env": {"id": eval_env.env_id, "model_file": eval_env.model_file, "kwargs": eval_env.kwargs},
+                 "score_reference": {"reference": task.reference, "min": task.ref_min, "max": task.ref_max},
                  "dynamics": dyn_record, "settings": settings, "timing": timing, "resumed_from_step": resumed_from}
         out.append((pd.DataFrame(pop.rows[p]), extra))
     return out
@@ -455,7 +460,7 @@ def _evaluate(specs, pop: _Population, agent, task, ds, eval_env, envs, step: in
         if bad or not math.isfinite(ev["return_mean"]):
             pop.failed[p] = f"run {s.run_id} diverged at step {step}: non-finite {', '.join(bad) or 'return'}"
             continue
-        row = _row(s, ds, eval_env, step, final, episodes, ev, lp, rolls[p], dyn_record, elapsed, settings)
+        row = _row(s, ds, eval_env, step, final, episodes, ev, lp, rolls[p], dyn_record, elapsed, settings, task)
         # Tables 3-4's statistic: tail evaluations of eval_episodes each; the final one's first
         # eval_episodes episodes (episode i is seeded seed + i, so they are a normal evaluation)
         tail_score = float(np.mean(ev["normalized_episodes"][:spec.eval_episodes]))
@@ -492,7 +497,8 @@ def state_samples(real: ReplayBuffer, fake: ReplayBuffer, rng: SeedGenerators,
     return out
 
 
-def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, dyn_record, wall, settings) -> dict:
+def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, dyn_record, wall, settings,
+         task) -> dict:
     r = spec.rollout
     return {
         "run_id": spec.run_id, "suite": spec.suite, "task": spec.data.task, "algo": spec.agent.algo,
@@ -501,6 +507,7 @@ def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, d
         "uncertainty_scope": r.uncertainty_scope, "seed": spec.seed, "profile": spec.profile,
         "config_hash": spec.config_hash, "data_source": ds.source, "data_fingerprint": ds.fingerprint,
         "eval_env_id": eval_env.env_id, "eval_model_file": eval_env.model_file,
+        "score_reference": task.reference, "score_ref_min": task.ref_min, "score_ref_max": task.ref_max,
         "rollout_length": settings["rollout_length"], "penalty_coef": settings.get("penalty_coef", math.nan),
         "cql_weight": settings.get("cql_weight", math.nan), "adv_weight": settings.get("adv_weight", math.nan),
         "step": step, "final": final, "eval_episodes": episodes,

@@ -21,6 +21,7 @@ EXPECTED_COLUMNS = {
     "rollout_u_policy_q50", "rollout_u_policy_q90", "rollout_u_stored_q10", "rollout_u_stored_q50",
     "rollout_u_stored_q90", "rollout_u_max", "dynamics_holdout_mse", "wall_time_s", "cql_weight", "adv_weight",
     "cql_gap", "cql_alpha", "adv_loss", "nll_loss", "tail", "tail_score", "noise_centre", "uncertainty_scope",
+    "score_reference", "score_ref_min", "score_ref_max",
 }
 
 

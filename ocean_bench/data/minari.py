@@ -11,11 +11,16 @@ Root: ``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets`` (Minari's own rule)
   (T+1, obs_dim) (first reset state to last successor), ``actions`` (T, act_dim), ``rewards`` (T,),
   ``terminations`` (T,), ``truncations`` (T,) and ``infos``.
 
-Task names map to Minari ids as ``<env>-<kind>-v2`` -> ``mujoco/<env>/<kind>-v0``, e.g.
+A Minari id is a task of its own (``mujoco/hopper/simple-v0``, see :mod:`ocean_bench.data.tasks`);
+D4RL task names map to Minari ids as ``<env>-<kind>-v2`` -> ``mujoco/<env>/<kind>-v0``, e.g.
 ``hopper-medium-replay-v2`` -> ``mujoco/hopper/medium-replay-v0``. Minari's published ``mujoco``
 namespace holds ``medium``, ``expert`` and ``simple`` datasets collected on Gymnasium v5 envs with its
 own policies (not D4RL's data); the other kinds are found only if someone made them locally under
 those ids (e.g. converted from D4RL).
+
+Scores: a dataset whose metadata has ``ref_min_score`` and ``ref_max_score`` is normalized against them
+(``Dataset.meta["score_reference"]``, see :func:`ocean_bench.data.tasks.score_reference`), else against
+D4RL's constants of the env.
 
 Transitions: every step of every episode, s' = observations[t + 1] (Minari stores the true successor,
 so unlike D4RL no step is dropped). ``terminals = terminations``; ``timeouts`` is ``truncations`` (and
@@ -25,8 +30,6 @@ episode boundaries stay known in the flat :class:`~ocean_bench.data.dataset.Data
 
 from __future__ import annotations
 
-import json
-import os
 import re
 from pathlib import Path
 
@@ -36,7 +39,15 @@ from ocean_bench import OceanBenchError
 from ocean_bench.data.d4rl import _READ_ERRORS, one_line
 from ocean_bench.data.dataset import Dataset
 from ocean_bench.data.summary import DataSummary, episode_returns
-from ocean_bench.data.tasks import TaskInfo, get_task
+from ocean_bench.data.tasks import (
+    TaskInfo,
+    get_task,
+    is_minari_id,
+    minari_root,
+    read_minari_metadata,
+    recorded_env_spec,
+    score_reference,
+)
 
 MAIN_FILE = "main_data.hdf5"
 METADATA_FILE = "metadata.json"
@@ -44,14 +55,10 @@ EPISODE_KEYS = ("observations", "actions", "rewards", "terminations", "truncatio
 _EPISODE_RE = re.compile(r"^episode_(\d+)$")
 
 
-def minari_root() -> Path:
-    """``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets``."""
-    env = os.environ.get("MINARI_DATASETS_PATH")
-    return Path(env).expanduser() if env else Path.home() / ".minari" / "datasets"
-
-
 def minari_id(task: str) -> str:
-    """``hopper-medium-replay-v2`` -> ``mujoco/hopper/medium-replay-v0``."""
+    """``hopper-medium-replay-v2`` -> ``mujoco/hopper/medium-replay-v0``; a Minari id is itself."""
+    if is_minari_id(task):
+        return task
     info = get_task(task)
     return f"mujoco/{info.env}/{info.kind}-v0"
 
@@ -73,35 +80,31 @@ def read_metadata(data_dir: Path) -> dict:
     """``metadata.json`` of a Minari dataset; checks that its data is stored as HDF5."""
     path = data_dir / METADATA_FILE
     if not data_dir.exists():
-        raise OceanBenchError(f"{data_dir}: Minari dataset not found; download it with minari "
-                              f"or set MINARI_DATASETS_PATH to the folder that holds it")
-    try:
-        meta = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise _bad(path, "missing (every Minari dataset has data/metadata.json)") from None
-    except (OSError, ValueError) as exc:
-        raise _bad(path, f"unreadable JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise _bad(path, "is not a JSON object")
+        did = data_dir.parent.relative_to(minari_root()) if data_dir.is_relative_to(minari_root()) else None
+        how = f"fetch it with `ocean-bench data fetch {did}`" if did else "download it with minari"
+        raise OceanBenchError(f"{data_dir}: Minari dataset not found; {how} or set MINARI_DATASETS_PATH to the "
+                              f"folder that holds it")
+    meta = read_minari_metadata(data_dir)
     fmt = meta.get("data_format", "hdf5")
     if fmt != "hdf5":
         raise _bad(path, f"data_format is {fmt!r}; only Minari's 'hdf5' storage is read")
+    score_reference(meta, str(path))  # partial, non-finite or inverted reference scores are refused
     return meta
 
 
-def minari_env_spec(meta: dict) -> dict | None:
-    """{"id": str, "kwargs": dict} of the env ``metadata.json`` records (its ``env_spec``: a JSON
-    string, as Minari writes it, or an object); None when absent or unreadable."""
-    spec = meta.get("env_spec")
-    if isinstance(spec, str):
-        try:
-            spec = json.loads(spec)
-        except ValueError:
-            return None
-    if not isinstance(spec, dict) or not isinstance(spec.get("id"), str):
-        return None
-    kwargs = spec.get("kwargs")
-    return {"id": spec["id"], "kwargs": kwargs if isinstance(kwargs, dict) else {}}
+def env_spec_problem(meta: dict) -> str | None:
+    """Why the ``env_spec`` of ``metadata.json`` cannot be used, or None (also when it has none)."""
+    if meta.get("env_spec") is not None and recorded_env_spec(meta) is None:
+        return f"env_spec {str(meta['env_spec'])[:60]!r} does not parse as a Gymnasium env spec with an id"
+    return None
+
+
+def local_minari_ids() -> list[str]:
+    """Ids of every Minari dataset under :func:`minari_root` (folders holding ``data/metadata.json``), sorted."""
+    root = minari_root()
+    if not root.is_dir():
+        return []
+    return sorted(str(p.parent.parent.relative_to(root)) for p in root.rglob(f"data/{METADATA_FILE}"))
 
 
 def _episode_groups(f, path: Path, meta: dict) -> list:
@@ -199,6 +202,9 @@ def read_minari(task: str, data_dir: Path | None = None) -> Dataset:
     cat = {k: np.concatenate(v) for k, v in parts.items()}
     keep_meta = {k: meta[k] for k in ("dataset_id", "minari_version", "total_episodes", "total_steps",
                                       "algorithm_name") if k in meta}
+    keep_meta["score_reference"] = score_reference(meta, str(data_dir / METADATA_FILE))
+    if (problem := env_spec_problem(meta)) is not None:
+        keep_meta["env_spec_problem"] = problem
     return Dataset(
         task=task, source="minari",
         observations=cat["obs"].astype(np.float32),
@@ -207,7 +213,7 @@ def read_minari(task: str, data_dir: Path | None = None) -> Dataset:
         next_observations=cat["next"].astype(np.float32),
         terminals=cat["term"],
         timeouts=cat["tout"],
-        meta={"dir": str(data_dir), "episodes": len(parts["rew"]), "env_spec": minari_env_spec(meta), **keep_meta},
+        meta={"dir": str(data_dir), "episodes": len(parts["rew"]), "env_spec": recorded_env_spec(meta), **keep_meta},
     )
 
 

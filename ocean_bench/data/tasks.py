@@ -1,4 +1,10 @@
-"""Task names (D4RL's), their environments, reference scores and per-task settings.
+"""Task names, their environments, reference scores and per-task settings.
+
+A task is a D4RL name (``hopper-medium-replay-v2``) or a Minari dataset id (``mujoco/hopper/simple-v0``:
+any id with a ``/``). A Minari id is a task when it is one of the ``mujoco`` namespace's published
+hopper, halfcheetah and walker2d datasets (:data:`MINARI_PUBLISHED`), or a local dataset under
+:func:`minari_root` whose ``metadata.json`` records one of those envs (without a readable env spec:
+whose id names one, e.g. ``mujoco/hopper/<name>-v0``). Its data come from Minari only.
 
 Reference numbers are read from package data (see ``ocean_bench/reference/SOURCES.md``).
 """
@@ -6,9 +12,14 @@ Reference numbers are read from package data (see ``ocean_bench/reference/SOURCE
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
+import json
+import math
+import os
+import re
+from dataclasses import dataclass, replace
 from functools import cache
 from importlib import resources
+from pathlib import Path
 
 from ocean_bench import OceanBenchError
 
@@ -19,6 +30,16 @@ DATASET_KINDS = ("random", "medium", "medium-replay", "medium-expert", "expert")
 #: Kinds the built-in generator produces. random needs nothing; the others need the env's shipped
 #: behaviour snapshots (``ocean_bench/behaviour/<env>/``, see :func:`ocean_bench.data.builtin.builtin_missing`).
 BUILTIN_KINDS = DATASET_KINDS
+#: the Minari datasets Farama publishes for the three envs (``mujoco/<env>/<kind>-v0``, Gymnasium v5)
+MINARI_KINDS = ("simple", "medium", "expert")
+MINARI_PUBLISHED = tuple(f"mujoco/{env}/{kind}-v0" for env in ENVS for kind in MINARI_KINDS)
+#: Minari's dataset id rule (``namespace/name-vN``; the namespace may have several parts)
+_MINARI_ID = re.compile(r"^[\w:.-]+(?:/[\w:.-]+)*/[\w:.-]+-v\d+$")
+#: Gymnasium env names (``Hopper`` of ``Hopper-v5``) -> ocean-bench env
+GYM_NAMES = {"HalfCheetah": "halfcheetah", "Hopper": "hopper", "Walker2d": "walker2d"}
+#: what a score is normalized against: D4RL's constants, or a Minari dataset's own ``ref_min_score``
+#: and ``ref_max_score``
+REFERENCES = ("d4rl", "minari")
 
 
 @dataclass(frozen=True)
@@ -33,10 +54,19 @@ class TaskInfo:
     act_dim: int
     ref_min: float
     ref_max: float
+    #: which reference ``ref_min``/``ref_max`` are (:data:`REFERENCES`)
+    reference: str = "d4rl"
 
     def normalize(self, ret):
-        """D4RL-normalized score, x100. Works on floats and arrays."""
+        """Normalized score, x100: 100 (ret - ref_min) / (ref_max - ref_min). Works on floats and arrays."""
         return 100.0 * (ret - self.ref_min) / (self.ref_max - self.ref_min)
+
+    def scored_with(self, ref: dict | None) -> TaskInfo:
+        """This task normalized against ``ref`` ({"reference", "min", "max"}, see
+        :func:`score_reference`); None: as it is (D4RL's constants)."""
+        if ref is None:
+            return self
+        return replace(self, ref_min=float(ref["min"]), ref_max=float(ref["max"]), reference=ref["reference"])
 
 
 def _read_csv(name: str) -> list[dict[str, str]]:
@@ -58,30 +88,129 @@ def all_task_names() -> list[str]:
     return [f"{env}-{kind}-v2" for env in ENVS for kind in DATASET_KINDS]
 
 
+def minari_root() -> Path:
+    """``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets`` (Minari's own rule)."""
+    env = os.environ.get("MINARI_DATASETS_PATH")
+    return Path(env).expanduser() if env else Path.home() / ".minari" / "datasets"
+
+
+def is_minari_id(name: str) -> bool:
+    """Whether ``name`` is written as a Minari dataset id (has a ``/``) rather than a D4RL name."""
+    return "/" in name
+
+
+def _task_info(name: str, env: str, kind: str) -> TaskInfo:
+    row = _env_table()[env]
+    return TaskInfo(name=name, env=env, kind=kind, gym_id=row["gymnasium_env_id"], obs_dim=int(row["obs_dim"]),
+                    act_dim=int(row["act_dim"]), ref_min=float(row["d4rl_ref_min_score"]),
+                    ref_max=float(row["d4rl_ref_max_score"]))
+
+
 def get_task(name: str) -> TaskInfo:
-    """Parse a D4RL task name such as ``hopper-medium-replay-v2``."""
+    """Parse a D4RL task name such as ``hopper-medium-replay-v2``, or a Minari id (module docstring)."""
+    if is_minari_id(name):
+        return _minari_task(name)
     valid = all_task_names()
     if name not in valid:
-        raise OceanBenchError(f"unknown task {name!r}; valid tasks: {', '.join(valid)}")
+        raise OceanBenchError(f"unknown task {name!r}; valid tasks: {', '.join(valid)}, or a Minari dataset id "
+                              f"such as {MINARI_PUBLISHED[0]}")
     env, rest = name.split("-", 1)
-    kind = rest[: -len("-v2")]
-    row = _env_table()[env]
-    return TaskInfo(
-        name=name,
-        env=env,
-        kind=kind,
-        gym_id=row["gymnasium_env_id"],
-        obs_dim=int(row["obs_dim"]),
-        act_dim=int(row["act_dim"]),
-        ref_min=float(row["d4rl_ref_min_score"]),
-        ref_max=float(row["d4rl_ref_max_score"]),
-    )
+    return _task_info(name, env, rest[: -len("-v2")])
+
+
+def read_minari_metadata(data_dir: Path) -> dict:
+    """``<data_dir>/metadata.json`` of a Minari dataset as a dict; one-line error when unreadable."""
+    path = Path(data_dir) / "metadata.json"
+    try:
+        meta = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise OceanBenchError(f"{path}: missing (every Minari dataset has data/metadata.json)") from None
+    except (OSError, ValueError) as exc:
+        raise OceanBenchError(f"{path}: unreadable JSON ({' '.join(str(exc).split())})") from None
+    if not isinstance(meta, dict):
+        raise OceanBenchError(f"{path}: is not a JSON object")
+    return meta
+
+
+def recorded_env_spec(meta: dict) -> dict | None:
+    """{"id": str, "kwargs": dict} of the env ``metadata.json`` records (its ``env_spec``: a JSON
+    string, as Minari writes it, or an object); None when absent or unreadable."""
+    spec = meta.get("env_spec")
+    if isinstance(spec, str):
+        try:
+            spec = json.loads(spec)
+        except ValueError:
+            return None
+    if not isinstance(spec, dict) or not isinstance(spec.get("id"), str):
+        return None
+    kwargs = spec.get("kwargs")
+    return {"id": spec["id"], "kwargs": kwargs if isinstance(kwargs, dict) else {}}
+
+
+def _supported() -> str:
+    return ", ".join(f"{env} ({g}-v*)" for g, env in sorted(GYM_NAMES.items(), key=lambda kv: kv[1]))
+
+
+def _minari_task(dataset_id: str) -> TaskInfo:
+    if not _MINARI_ID.match(dataset_id):
+        raise OceanBenchError(f"unknown task {dataset_id!r}: not a Minari dataset id (namespace/name-vN, e.g. "
+                              f"{MINARI_PUBLISHED[0]})")
+    parts = dataset_id.split("/")
+    named = [p for p in parts[:-1] if p in ENVS]
+    kind = parts[-1].rsplit("-v", 1)[0]
+    data_dir = minari_root() / dataset_id / "data"
+    if (data_dir / "metadata.json").exists():
+        meta = read_minari_metadata(data_dir)
+        spec = recorded_env_spec(meta)
+        if spec is not None:
+            gym_name = re.sub(r"-v\d+$", "", spec["id"]).rsplit("/", 1)[-1].split(":")[-1]
+            env = GYM_NAMES.get(gym_name)
+            if env is None:
+                raise OceanBenchError(f"Minari dataset {dataset_id}: env {spec['id']} is not supported; supported "
+                                      f"envs: {_supported()}")
+            if named and named[0] != env:
+                raise OceanBenchError(f"Minari dataset {dataset_id}: its id names {named[0]} but its metadata.json "
+                                      f"records env {spec['id']}")
+            return _task_info(dataset_id, env, kind)
+        if named:
+            return _task_info(dataset_id, named[0], kind)
+        raise OceanBenchError(f"Minari dataset {dataset_id}: metadata.json records no readable env_spec and the id "
+                              f"names no env; supported envs: {_supported()}")
+    if dataset_id in MINARI_PUBLISHED:
+        return _task_info(dataset_id, parts[1], kind)
+    if len(parts) == 3 and parts[0] == "mujoco" and parts[1] not in ENVS:
+        raise OceanBenchError(f"Minari dataset {dataset_id}: env {parts[1]} is not supported; supported envs: "
+                              f"{_supported()}")
+    raise OceanBenchError(f"unknown Minari dataset id {dataset_id!r}: not under {minari_root()} and not one of "
+                          f"the published {', '.join(MINARI_PUBLISHED)}")
+
+
+def score_reference(meta: dict, where: str) -> dict | None:
+    """A Minari dataset's own reference scores: {"reference": "minari", "min", "max"} from its
+    ``metadata.json`` (``meta``) ``ref_min_score`` and ``ref_max_score``; None when it has neither (D4RL's
+    constants apply). One-line error naming ``where`` when only one is there, one is not a finite
+    number, or max <= min."""
+    have = [k for k in ("ref_min_score", "ref_max_score") if meta.get(k) is not None]
+    if not have:
+        return None
+    if len(have) == 1:
+        other = "ref_max_score" if have[0] == "ref_min_score" else "ref_min_score"
+        raise OceanBenchError(f"{where}: has {have[0]} but no {other}; give both or neither (then D4RL's "
+                              f"constants are used)")
+    lo, hi = meta["ref_min_score"], meta["ref_max_score"]
+    for key, v in (("ref_min_score", lo), ("ref_max_score", hi)):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise OceanBenchError(f"{where}: {key} must be a finite number, got {v!r}")
+    if hi <= lo:
+        raise OceanBenchError(f"{where}: ref_max_score ({hi}) must be > ref_min_score ({lo})")
+    return {"reference": "minari", "min": float(lo), "max": float(hi)}
 
 
 @dataclass(frozen=True)
 class TaskHparams:
-    """OfflineRL-Kit's per-task settings. Tasks OfflineRL-Kit does not list fall back to the
-    medium task of the same env (e.g. ``hopper-random-v2`` uses ``hopper-medium-v2``'s)."""
+    """OfflineRL-Kit's per-task settings. Tasks OfflineRL-Kit does not list (Minari ids included) fall
+    back to the medium task of the same env (e.g. ``hopper-random-v2`` and ``mujoco/hopper/simple-v0``
+    use ``hopper-medium-v2``'s); ``source_task`` names the row used."""
 
     mopo_rollout_length: int
     mopo_penalty_coef: float

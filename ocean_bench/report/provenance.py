@@ -49,7 +49,22 @@ def describe(res: SuiteResults, keys: list[CellKey] | None = None) -> str:
             f"final evaluation: {episodes} episodes; data (task, source, fingerprint on evaluation env (model file)): "
             f"{data}.")
     warn = warning(res, keys)
+    text = f"{text} {normalization(res, keys)}"
     return f"{warn} {text}" if warn else text
+
+
+def normalization(res: SuiteResults, keys: list[CellKey] | None = None) -> str:
+    """Which reference each task's scores are normalized against (100 (return - min) / (max - min)), and
+    a warning when the runs of ``keys`` use more than one."""
+    runs = _runs_of(res, keys)
+    by_ref: dict[str, set[str]] = {}
+    for r in runs.itertuples():
+        by_ref.setdefault(r.reference, set()).add(r.key.task)
+    text = "Normalized against: " + "; ".join(f"{ref} for {', '.join(sorted(tasks))}"
+                                               for ref, tasks in sorted(by_ref.items())) + "."
+    if len({ref.split(" [")[0] for ref in by_ref}) > 1:
+        text += " These cells use different references: scores of different references are not comparable."
+    return text
 
 
 def _span(values: list[int]) -> str:

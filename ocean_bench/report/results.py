@@ -95,10 +95,10 @@ def key_of_spec(spec) -> CellKey:
 @dataclass
 class SuiteResults:
     """``runs``: one row per finished run (columns run_id, seed, key (CellKey), profile, data_source,
-    data_fingerprint, steps, final_episodes, final_score, last_score, last_n, rollout_length and
-    ROLLOUT_STATS: step-weighted means over the run's rows, NaN where the store has none); ``curves``:
-    one row per evaluation (run_id, key, seed, step, score); ``expected``: seeds the suite file asks for
-    per cell."""
+    data_fingerprint, eval_env, reference (what its scores are normalized against), steps,
+    final_episodes, final_score, last_score, last_n, rollout_length and ROLLOUT_STATS: step-weighted
+    means over the run's rows, NaN where the store has none); ``curves``: one row per evaluation
+    (run_id, key, seed, step, score); ``expected``: seeds the suite file asks for per cell."""
 
     suite: str
     root: Path
@@ -129,6 +129,10 @@ class SuiteResults:
     def sources(self, key: CellKey) -> tuple[str, ...]:
         """The data sources of a cell's runs, sorted ("d4rl", "builtin", ...); () when none is in."""
         return tuple(sorted(set(self.cell(key)["data_source"])))
+
+    def references(self, key: CellKey) -> tuple[str, ...]:
+        """What a cell's runs are normalized against (:func:`reference_label`), sorted; () when none is in."""
+        return tuple(sorted(set(self.cell(key)["reference"])))
 
     def rollout(self, key: CellKey) -> RolloutStats | None:
         """Rollout statistics of a cell, or None when none of its runs recorded them."""
@@ -173,6 +177,25 @@ def _weighted(values: pd.Series, weights) -> float:
         return float("nan")
     w = np.asarray(weights, dtype=float)[ok]
     return float(np.average(v[ok], weights=w if w.sum() > 0 else None))
+
+
+REFERENCE_LABELS = {"d4rl": "D4RL's constants", "minari": "the dataset's Minari ref scores"}
+
+
+def reference_label(row) -> str:
+    """What a run's scores are normalized against, e.g. ``D4RL's constants [-20.272305, 3234.3]``. Rows
+    stored before the reference was recorded (no ``score_reference``) used D4RL's constants of the task."""
+    ref = row.get("score_reference")
+    if not isinstance(ref, str):
+        from ocean_bench.data.tasks import get_task
+
+        try:
+            info = get_task(row["task"])
+            lo, hi = info.ref_min, info.ref_max
+        except OceanBenchError:
+            lo = hi = None
+        return REFERENCE_LABELS["d4rl"] + (f" [{lo:g}, {hi:g}]" if lo is not None else "")
+    return f"{REFERENCE_LABELS.get(ref, ref)} [{float(row['score_ref_min']):g}, {float(row['score_ref_max']):g}]"
 
 
 def load_results(root: Path, suite: str, profile: str | None = None, warn=None) -> SuiteResults:
@@ -224,6 +247,7 @@ def load_results(root: Path, suite: str, profile: str | None = None, warn=None) 
                      # the env the run was evaluated on, e.g. "Walker2d-v4 (walker2d.xml)"
                      "eval_env": (f"{f['eval_env_id']} ({f['eval_model_file']})"
                                   if isinstance(f.get("eval_env_id"), str) else "eval env not recorded"),
+                     "reference": reference_label(f),
                      "steps": int(f["step"]), "final_episodes": int(f["eval_episodes"]),
                      "final_score": float(f["normalized_score_mean"]),
                      "last_score": float(last.mean()), "last_n": len(last), **roll})

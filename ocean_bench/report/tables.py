@@ -118,9 +118,12 @@ def _average(res: SuiteResults, keys: list[CellKey], rule: str, paper: PaperScor
     """The Average row as the paper computes it: mean over the T tasks of the per-task means, and
     std = sqrt(sum_t sigma_t^2) / T (``stats.average_std``) of the per-task stds over seeds (ddof 0),
     not the std of per-seed task averages. The std is printed only when every task has >= 2 seeds;
-    ``n`` is the fewest seeds of a task."""
+    ``n`` is the fewest seeds of a task. Cells normalized against different references (D4RL's
+    constants, a Minari dataset's own) are not averaged: the Average is then left empty (see
+    :func:`mixed_average_note`)."""
     present = [k for k in keys if res.seeds_of(k)]
-    if not present:
+    refs = {ref.split(" [")[0] for k in present for ref in res.references(k)}
+    if not present or len(refs) > 1:  # cells normalized against different references are left apart
         return Cell(n=0, expected=max(res.n_expected(k) for k in keys), paper=paper, tasks=0, tasks_total=len(keys))
     per_task = [mean_std(res.scores(k, rule)) for k in present]
     std = None
@@ -129,6 +132,19 @@ def _average(res: SuiteResults, keys: list[CellKey], rule: str, paper: PaperScor
     return Cell(mean=float(np.mean([m for m, _ in per_task])), std=std, n=min(len(res.seeds_of(k)) for k in present),
                 expected=max(res.n_expected(k) for k in keys), paper=paper, tasks=len(present),
                 tasks_total=len(keys), sources=tuple(sorted(set().union(*(res.sources(k) for k in present)))))
+
+
+def mixed_average_note(res: SuiteResults, tasks: list[str], methods: list[tuple]) -> str:
+    """A caption sentence naming the Average cells left empty because their tasks use different references."""
+    mixed = []
+    for m in methods:
+        keys = [CellKey(t, *m) for t in tasks]
+        if len({ref.split(" [")[0] for k in keys for ref in res.references(k)}) > 1:
+            mixed.append(CellKey("", *m).method())
+    if not mixed:
+        return ""
+    return (f" Average of {', '.join(mixed)}: not computed, its tasks are normalized against different references "
+            f"(see below).")
 
 
 def _bold(values: list[tuple[Cell, float | None]], attr: str) -> None:
@@ -183,7 +199,9 @@ def _method_table(res: SuiteResults, name: str, title: str, tasks: list[str], me
     caption = (f"{what} on D4RL MuJoCo tasks; {RULES['final']}; (·) = std over seeds (ddof 0). "
                f"Bold: the best of our cells per row, and the best of the paper's numbers per row."
                f"{quote_note}"
-               f" Paper: {_paper_protocol(table)}.{note} Ours: {describe(res, keys)}")
+               f" Paper: {_paper_protocol(table)}.{note}"
+               f"{mixed_average_note(res, tasks, [(a, r, *DEFAULTS.values()) for _, a, r in methods])}"
+               f" Ours: {describe(res, keys)}")
     return Table(name=name, title=title, row_header="Task",
                  columns=[m[0] for m in methods] + [f"{v} (paper)" for v in quoted.values()],
                  rows=rows, caption=caption, keys=keys, quoted=tuple(measured))
@@ -335,6 +353,7 @@ def _other_table(res: SuiteResults, keys: list[CellKey], alone: bool) -> Table:
                f"row. " + ("Paper numbers: Table 1/2 cells with the same algorithm, rollout and task (CQL, "
                            "TD3+BC, IQL: the numbers Table 1 quotes from OfflineRL-Kit). "
                            if show_paper else "The paper reports none of these cells. ")
+               + (mixed_average_note(res, tasks, methods).strip() + " " if len(tasks) > 1 else "")
                + f"Ours: {describe(res, keys)}")
     quoted = tuple(CellKey("", *m).method() for m in methods if m[1] == "none")
     return Table(name="cells", title=title, row_header="Task", columns=[CellKey("", *m).method() for m in methods],

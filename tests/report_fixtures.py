@@ -18,12 +18,15 @@ DEFAULT_PARAMS = {"n": 10, "delta": "0.5", "u_T": "mean", "selection": "min", "e
 def write_synthetic_run(root: Path, suite: str, task: str, algo: str, rollout: str, seed: int,
                         scores: list[float], profile: str = "paper", source: str = "d4rl",
                         fingerprint: str = "f00dfeed00000000", steps: int | list[int] = 1000,
-                        rollout_stats: dict | None = None, **params) -> str:
+                        rollout_stats: dict | None = None, reference: tuple | None = None, **params) -> str:
     """One run whose evaluations at steps, 2*steps, ... (or at the list ``steps``) score ``scores``
     (the last one final). ``rollout_stats``: store columns (rollout_length, rollout_mean_length, ...)
-    -> one value for every row or a list of one per row; None: no rollout columns (an older store)."""
+    -> one value for every row or a list of one per row; None: no rollout columns (an older store).
+    ``reference``: (score_reference, score_ref_min, score_ref_max) of every row; None: no such columns
+    (an older store)."""
     p = {**DEFAULT_PARAMS, **params}
-    run_id = f"{task}-{algo}-{rollout}-" + "-".join(f"{k}{v}" for k, v in params.items()) + f"-s{seed}-{profile}"
+    run_id = (f"{task.replace('/', '-')}-{algo}-{rollout}-" + "-".join(f"{k}{v}" for k, v in params.items())
+              + f"-s{seed}-{profile}")
     rows = []
     for i, score in enumerate(scores):
         final = i == len(scores) - 1
@@ -35,7 +38,9 @@ def write_synthetic_run(root: Path, suite: str, task: str, algo: str, rollout: s
                      "step": steps[i] if isinstance(steps, list) else (i + 1) * steps, "final": final,
                      "eval_episodes": 100 if final else 10, "normalized_score_mean": float(score),
                      "normalized_score_std": 1.0, "return_mean": 10.0 * score, "wall_time_s": 1.0 + i,
-                     **{c: (v[i] if isinstance(v, list) else v) for c, v in (rollout_stats or {}).items()}})
+                     **{c: (v[i] if isinstance(v, list) else v) for c, v in (rollout_stats or {}).items()},
+                     **(dict(zip(("score_reference", "score_ref_min", "score_ref_max"), reference))
+                        if reference else {})})
     write_run(root, suite, run_id, pd.DataFrame(rows))
     return run_id
 

@@ -286,6 +286,57 @@ def data_fetch(
     console.print(f"done: {path}", highlight=False, soft_wrap=True)
 
 
+@data_app.command("export")
+def data_export(
+    task: str = typer.Argument(..., help="D4RL task name or Minari dataset id."),
+    fmt: str = typer.Option(..., "--format", help="Output format: minari."),
+    out: Path = typer.Option(None, help="Minari root to write under (default: $MINARI_DATASETS_PATH or "
+                                        "~/.minari/datasets)."),
+    dataset_id: str = typer.Option(None, "--id", help="Minari id of the export (default: "
+                                                      "mujoco/<env>/<kind>-<source>-v0)."),
+    source: str = typer.Option("auto", help="builtin | d4rl | minari | auto."),
+    size: int = typer.Option(None, help="Transitions of the built-in dataset (default: the full size)."),
+    seed: int = typer.Option(0, help="Generation seed of the built-in dataset."),
+    author: str = typer.Option("ocean-bench", help="Minari's author field."),
+    author_email: str = typer.Option(None, help="Minari's author_email field (default: left out)."),
+) -> None:
+    """Write a dataset (built-in, a D4RL file, a Minari dataset) in Minari's layout, with its env spec,
+    reference scores and ocean-bench data fingerprint in the metadata: copy the folder to another
+    machine's Minari root to run on exactly these data there."""
+    from ocean_bench.config import DataSpec
+    from ocean_bench.data import load_dataset
+    from ocean_bench.data.minari_export import default_export_id, export_minari
+    from ocean_bench.data.tasks import _MINARI_ID, get_task, minari_root
+    from ocean_bench.envs import eval_env_spec
+
+    try:
+        if fmt != "minari":
+            raise OceanBenchError(f"--format must be minari, got {fmt!r}")
+        info = get_task(task)
+        if dataset_id is not None and not _MINARI_ID.match(dataset_id):
+            raise OceanBenchError(f"--id {dataset_id!r} is not a Minari dataset id (namespace/name-vN)")
+        root = out if out is not None else minari_root()
+        ds = load_dataset(DataSpec(task=task, source=source, size=size, seed=seed), rebuild=True)
+        did = dataset_id or default_export_id(task, ds.source)
+        if (root / did).exists():
+            raise OceanBenchError(f"{root / did} already exists; remove it or choose another --id")
+        env = eval_env_spec(task, ds.source, ds.meta.get("env_spec"))
+        ref = ds.meta.get("score_reference")
+        if ref is None:
+            lo, hi, note = info.ref_min, info.ref_max, (f"D4RL's constants for {info.env}, which ocean-bench "
+                                                        f"normalizes {ds.source} data with")
+        else:
+            lo, hi, note = ref["min"], ref["max"], f"those of the source Minari dataset {task}"
+        data_dir = export_minari(ds, did, root, env.env_id, env.kwargs, (lo, hi), note, author, author_email)
+    except OceanBenchError as exc:
+        _fail(exc)
+    console.print(escape(f"wrote {did} ({len(ds):,} transitions, fingerprint {ds.fingerprint}, env {env.env_id}, "
+                         f"ref scores [{lo:g}, {hi:g}]) -> {data_dir}"), highlight=False, soft_wrap=True)
+    if out is not None and root.resolve() != minari_root().resolve():
+        console.print(escape(f"run on it with MINARI_DATASETS_PATH={root} ocean-bench run single --task {did}"),
+                      highlight=False, soft_wrap=True)
+
+
 def _step_progress(total: int, description: str):
     """(rich Progress or a no-op context, advance(n) callback); plain stdout lines every 10% when
     stdout is not a terminal."""

@@ -25,7 +25,9 @@ D4RL's constants of the env.
 Transitions: every step of every episode, s' = observations[t + 1] (Minari stores the true successor,
 so unlike D4RL no step is dropped). ``terminals = terminations``; ``timeouts`` is ``truncations`` (and
 not terminated), and is also set on the last step of an episode that ends with neither flag, so that
-episode boundaries stay known in the flat :class:`~ocean_bench.data.dataset.Dataset`.
+episode boundaries stay known in the flat :class:`~ocean_bench.data.dataset.Dataset` (except the very
+last step of a ``data export`` whose metadata says ``ocean_bench.final_step_unflagged``: the source data
+ended there inside an episode, and the export keeps them exactly).
 """
 
 from __future__ import annotations
@@ -163,11 +165,20 @@ def _open_main(data_dir: Path):
         raise _bad(path, f"not a readable HDF5 file (truncated or corrupt: {exc})") from None
 
 
-def _flags(terminations: np.ndarray, truncations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _flags(terminations: np.ndarray, truncations: np.ndarray, keep_last: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(terminals, timeouts) of one episode; ``keep_last``: the flags of its last step as stored (the last
+    episode of a ``data export`` whose source data end inside an episode)."""
     term = terminations.astype(bool)
     tout = truncations.astype(bool) & ~term
-    tout[-1] = not term[-1]
+    if not keep_last:
+        tout[-1] = not term[-1]
     return term, tout
+
+
+def _open_end(meta: dict) -> bool:
+    """Whether ``ocean-bench data export`` wrote these data from a dataset whose last step ends no episode."""
+    origin = meta.get("ocean_bench")
+    return isinstance(origin, dict) and origin.get("final_step_unflagged") is True
 
 
 def read_minari(task: str, data_dir: Path | None = None) -> Dataset:
@@ -179,7 +190,8 @@ def read_minari(task: str, data_dir: Path | None = None) -> Dataset:
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "next", "act", "rew", "term", "tout")}
     with f:
         try:
-            for g in _episode_groups(f, path, meta):
+            groups = _episode_groups(f, path, meta)
+            for k, g in enumerate(groups):
                 _check_episode(g, path, info)
                 obs = g["observations"][()]
                 act, rew = g["actions"][()], g["rewards"][()]
@@ -188,7 +200,8 @@ def read_minari(task: str, data_dir: Path | None = None) -> Dataset:
                 if bad.any():
                     raise _bad(path, f"{g.name.lstrip('/')}: NaN/inf in {int(bad.sum())} of {len(bad)} steps "
                                      f"(first: step {int(np.flatnonzero(bad)[0])})")
-                term, tout = _flags(g["terminations"][()], g["truncations"][()])
+                term, tout = _flags(g["terminations"][()], g["truncations"][()],
+                                    _open_end(meta) and k == len(groups) - 1)
                 parts["obs"].append(obs[:-1])
                 parts["next"].append(obs[1:])
                 parts["act"].append(act)
@@ -230,9 +243,11 @@ def summarize_minari(task: str, data_dir: Path | None = None) -> DataSummary:
     rews, terms, touts = [], [], []
     with f:
         try:
-            for g in _episode_groups(f, path, meta):
+            groups = _episode_groups(f, path, meta)
+            for k, g in enumerate(groups):
                 _check_episode(g, path, info)
-                term, tout = _flags(g["terminations"][()], g["truncations"][()])
+                term, tout = _flags(g["terminations"][()], g["truncations"][()],
+                                    _open_end(meta) and k == len(groups) - 1)
                 rews.append(g["rewards"][()].astype(np.float32))
                 terms.append(term)
                 touts.append(tout)

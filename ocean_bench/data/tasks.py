@@ -221,10 +221,21 @@ class TaskHparams:
     source_task: str
 
 
+def _exported_from(name: str) -> str | None:
+    """The task a local Minari dataset was written from by ``ocean-bench data export`` (its metadata's
+    ``ocean_bench.task``), or None."""
+    data_dir = minari_root() / name / "data"
+    if not is_minari_id(name) or not (data_dir / "metadata.json").exists():
+        return None
+    origin = read_minari_metadata(data_dir).get("ocean_bench")
+    return origin.get("task") if isinstance(origin, dict) and isinstance(origin.get("task"), str) else None
+
+
 def task_hparams(name: str) -> TaskHparams:
+    """The row of ``name``, else of the task a ``data export`` was made from, else of the env's medium task."""
     task = get_task(name)
     table = _hparam_table()
-    key = name if name in table else f"{task.env}-medium-v2"
+    key = next((k for k in (name, _exported_from(name)) if k in table), f"{task.env}-medium-v2")
     row = table[key]
     return TaskHparams(
         mopo_rollout_length=int(row["mopo_rollout_length"]),

@@ -260,14 +260,27 @@ def _print_minari(ds) -> None:
 
 @data_app.command("fetch")
 def data_fetch(
-    task: str = typer.Argument(..., help="D4RL task name, e.g. hopper-medium-replay-v2."),
+    task: str = typer.Argument(..., help="D4RL task name (e.g. hopper-medium-replay-v2) or Minari dataset id "
+                                         "(e.g. mujoco/hopper/simple-v0)."),
     base_url: str = typer.Option(None, help="Where the files are published (default: D4RL's gym_mujoco_v2 folder)."),
-    dest: Path = typer.Option(None, help="Folder to write to (default: $D4RL_DATASET_DIR or ~/.d4rl/datasets)."),
+    dest: Path = typer.Option(None, help="Folder to write to (default: $D4RL_DATASET_DIR or ~/.d4rl/datasets; for a "
+                                         "Minari id the Minari root, $MINARI_DATASETS_PATH or ~/.minari/datasets)."),
 ) -> None:
-    """Download a task's D4RL file (resumes an interrupted download)."""
+    """Download a task's D4RL file (resumes an interrupted download), or a Minari dataset through Minari's
+    own client (the `minari` extra)."""
     from ocean_bench.data.d4rl import d4rl_dir, d4rl_filename
-    from ocean_bench.data.fetch import BASE_URL, d4rl_url, fetch_d4rl
+    from ocean_bench.data.fetch import BASE_URL, d4rl_url, fetch_d4rl, fetch_minari
+    from ocean_bench.data.tasks import is_minari_id
 
+    if is_minari_id(task):
+        try:
+            if base_url is not None:
+                raise OceanBenchError("--base-url is for D4RL files; Minari datasets come from Minari's server")
+            path = fetch_minari(task, dest)
+        except OceanBenchError as exc:
+            _fail(exc)
+        console.print(f"done: {path} (minari.download_dataset)", highlight=False, soft_wrap=True)
+        return
     try:
         target = (dest or d4rl_dir()) / d4rl_filename(task)
         if target.exists():

@@ -175,3 +175,61 @@ def test_old_rows_read_as_d4rl_and_averages_never_mix_references(tmp_path):
     assert "Average of MOPO: not computed" in table.caption and "different references" in table.caption
     assert "D4RL's constants [-20.2723, 3234.3] for hopper-random-v2" in table.caption
     assert sorted(res.scores(k)[0] for k in res.keys()) == [20.0, 40.0]
+
+
+def test_fetch_passes_the_id_and_root_to_minari(home, monkeypatch):
+    minari = pytest.importorskip("minari")
+    calls = []
+
+    def download(dataset_id, force_download=False):
+        import os
+
+        calls.append((dataset_id, os.environ["MINARI_DATASETS_PATH"]))
+        write_minari(home, dataset_id, minari_episodes())
+
+    monkeypatch.setattr(minari, "download_dataset", download)
+    res = runner.invoke(app, ["data", "fetch", "mujoco/hopper/simple-v0"])
+    assert res.exit_code == 0, res.output
+    assert calls == [("mujoco/hopper/simple-v0", str(home))] and "done:" in res.output
+    res = runner.invoke(app, ["data", "fetch", "mujoco/hopper/simple-v0"])  # present: not downloaded again
+    assert res.exit_code == 0 and len(calls) == 1
+
+
+def test_fetch_offline_says_how_to_get_the_dataset(home, monkeypatch):
+    minari = pytest.importorskip("minari")
+
+    def offline(dataset_id, force_download=False):
+        raise ConnectionError("Failed to resolve 'huggingface.co'")
+
+    monkeypatch.setattr(minari, "download_dataset", offline)
+    res = runner.invoke(app, ["data", "fetch", "mujoco/walker2d/expert-v0"])
+    _one_line(res, "cannot download mujoco/walker2d/expert-v0 (ConnectionError")
+    assert "minari download mujoco/walker2d/expert-v0" in res.output
+    assert str(home / "mujoco/walker2d/expert-v0") in res.output
+    assert not (home / "mujoco" / "walker2d").exists()
+    monkeypatch.setitem(__import__("sys").modules, "minari", None)  # the extra not installed
+    _one_line(runner.invoke(app, ["data", "fetch", "mujoco/walker2d/expert-v0"]), "pip install 'ocean-bench[minari]'")
+    _one_line(runner.invoke(app, ["data", "fetch", "mujoco/ant/expert-v0"]), "supported envs")
+
+
+def test_minari_suite_dry_run_without_the_data_lists_fetch_commands(home, tmp_path, monkeypatch):
+    import collections
+
+    from ocean_bench import estimate
+
+    # the matrix and the missing datasets are under test, not the measured rates (test_suites measures those)
+    monkeypatch.setattr(estimate, "measured_rates", lambda *a, **k: collections.defaultdict(lambda: 100.0))
+    s = load_suite("minari")
+    assert s.profile == "paper" and s.seeds == tuple(range(8)) and len(s.specs) == 9 * 2 * 8
+    assert {sp.data.task for sp in s.specs} == set(MINARI_PUBLISHED) and {sp.agent.algo for sp in s.specs} == {"mopo"}
+    assert {sp.rollout.strategy for sp in s.specs} == {"mbpo", "ocean"} and {sp.data.source for sp in s.specs} == {
+        "minari"}
+    write_minari(home, "mujoco/hopper/medium-v0", minari_episodes())  # one of them is here
+    res = runner.invoke(app, ["run", "suite", "minari", "--dry-run", "--results", str(tmp_path / "r")])
+    assert res.exit_code == 0, res.output
+    assert "missing Minari datasets (8," in res.output
+    for did in MINARI_PUBLISHED:
+        assert (f"ocean-bench data fetch {did}" in res.output) == (did != "mujoco/hopper/medium-v0")
+    assert "mujoco/hopper/simple-v0 mopo: rollout_length 5, penalty_coef 5.0 (OfflineRL-Kit's hopper-medium-v2 row)" \
+        in res.output
+    assert not (tmp_path / "r").exists()

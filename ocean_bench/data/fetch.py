@@ -117,3 +117,39 @@ def _plan(resp, start: int, url: str) -> tuple[int, str]:
     if length is None or not length.strip().isdigit():
         raise OceanBenchError(f"download of {url}: the server sent no Content-Length, so the size cannot be checked")
     return int(length), "wb"
+
+
+def fetch_minari(dataset_id: str, dest_root: Path | None = None) -> Path:
+    """Download Minari dataset ``dataset_id`` with Minari's own client (``minari.download_dataset``) into
+    ``dest_root`` (default :func:`~ocean_bench.data.tasks.minari_root`); return its ``data/`` folder. An
+    existing dataset is left alone. Offline or without the ``minari`` package: one line that says how to
+    get the dataset elsewhere and where to put it."""
+    from ocean_bench.data.minari import read_metadata
+    from ocean_bench.data.tasks import get_task, minari_root
+
+    get_task(dataset_id)  # a supported id (published, or already local)
+    root = Path(dest_root) if dest_root is not None else minari_root()
+    data_dir = root / dataset_id / "data"
+    if (data_dir / "metadata.json").exists():
+        return data_dir
+    elsewhere = (f"on a machine with network run `pip install minari && minari download {dataset_id}` and copy "
+                 f"its folder ~/.minari/datasets/{dataset_id} to {root / dataset_id}")
+    try:
+        import minari
+    except ImportError:
+        raise OceanBenchError(f"fetching {dataset_id} needs the minari package (pip install 'ocean-bench[minari]'); "
+                              f"or {elsewhere}") from None
+    old = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(root)  # minari downloads under its root, read from here
+    try:
+        minari.download_dataset(dataset_id)
+    except Exception as exc:  # requests, huggingface_hub, OSError, ValueError: all mean "not downloaded"
+        raise OceanBenchError(f"cannot download {dataset_id} ({type(exc).__name__}: {one_line(exc)[:200]}); "
+                              f"no network? {elsewhere[0].upper()}{elsewhere[1:]}") from None
+    finally:
+        if old is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old
+    read_metadata(data_dir)
+    return data_dir

@@ -18,6 +18,7 @@ from ocean_bench.data import load_dataset
 from ocean_bench.data.tasks import MINARI_PUBLISHED, get_task, task_hparams
 from ocean_bench.report.results import load_results, reference_label
 from ocean_bench.report.tables import build_tables
+from ocean_bench.store import read_manifest
 from ocean_bench.suites import load_suite
 
 runner = CliRunner()
@@ -61,9 +62,7 @@ def test_published_ids_are_tasks_without_data(home):
     assert hp.source_task == "walker2d-medium-v2" and hp == task_hparams("walker2d-medium-v2")
     with pytest.raises(OceanBenchError, match="must be minari"):
         DataSpec(task="mujoco/hopper/simple-v0", source="builtin")
-
-
-def test_d4rl_names_and_ci_run_ids_are_unchanged():
+    # D4RL names, today's run ids and the ci baseline's stay as they were
     base = pd.read_parquet("baselines/ci.parquet")
     assert sorted(s.run_id for s in load_suite("ci").specs) == sorted(set(base["run_id"]))
     assert RunSpec(data=DataSpec(task="hopper-medium-replay-v2")).run_id.startswith("hopper-medium-replay-mopo-")
@@ -141,7 +140,9 @@ def test_collected_dataset_in_list_info_run_and_report(recorded, monkeypatch, tm
     res = runner.invoke(app, ["data", "list"])
     assert res.exit_code == 0, res.output
     row = next(ln for ln in res.output.splitlines() if ln.strip().startswith(DID))
-    assert row.split()[1:5] == ["Hopper-v5", "300", "10", f"[{REF_MIN:g},"] and "Hopper-v5 (hopper.xml)" in row
+    episodes = json.loads((recorded / DID / "data" / "metadata.json").read_text())["total_episodes"]
+    assert row.split()[1:5] == ["Hopper-v5", "300", str(episodes), f"[{REF_MIN:g},"]
+    assert "Hopper-v5 (hopper.xml)" in row
     res = runner.invoke(app, ["data", "info", DID])
     assert res.exit_code == 0, res.output
     assert '"id": "Hopper-v5"' in res.output and "Minari ref_min_score/ref_max_score -10 / 390" in res.output
@@ -152,7 +153,11 @@ def test_collected_dataset_in_list_info_run_and_report(recorded, monkeypatch, tm
     assert res.exit_code == 0, res.output
     assert "mujoco-hopper-tiny-v0-mopo-mbpo-s0-" in res.output
     assert "(OfflineRL-Kit's hopper-medium-v2 row)" in res.output
-    df = pd.read_parquet(results / "single" / "runs")
+    run_id = next(p.stem for p in (results / "single" / "runs").glob("*.parquet"))
+    man = read_manifest(results, "single", run_id)
+    assert man["settings"]["hparams_from"] == "hopper-medium-v2" and man["settings"]["penalty_coef"] == 5.0
+    assert man["score_reference"] == {"reference": "minari", "min": REF_MIN, "max": REF_MAX}
+    df = pd.read_parquet(results / "single" / "runs" / f"{run_id}.parquet")
     assert set(df["score_reference"]) == {"minari"} and set(df["score_ref_min"]) == {REF_MIN}
     assert set(df["eval_env_id"]) == {"Hopper-v5"} and set(df["data_source"]) == {"minari"}
     np.testing.assert_allclose(df["normalized_score_mean"],

@@ -35,11 +35,13 @@ def record_hopper(dataset_id: str, steps: int = 300, seed: int = 0, **create_kwa
     _pytree_for_minari()
     env = minari.DataCollector(gym.make("Hopper-v5", max_episode_steps=100))
     rng = np.random.default_rng(seed)
+    episode = 0
     env.reset(seed=seed)
     for _ in range(steps):
         _, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
         if terminated or truncated:
-            env.reset()
+            episode += 1
+            env.reset(seed=seed + episode)  # unseeded, DataCollector draws a random seed
     kwargs = {"algorithm_name": "random", "author": "ocean-bench tests", "author_email": "dev@ocean-bench",
               "code_permalink": "tests/minari_fixtures.py", "description": "random actions",
               "ref_min_score": REF_MIN, "ref_max_score": REF_MAX}

@@ -146,7 +146,10 @@ def settings_line(spec) -> str:
     from ocean_bench.train import resolved_settings
 
     st = resolved_settings(spec)
-    keys = [k for k in ("rollout_length", "penalty_coef", "cql_weight", "adv_weight") if k in st]
+    keys = [k for k in ("rollout_length", "penalty_coef", "cql_weight", "adv_weight")
+            if k in st and not (k == "rollout_length" and st[k] == 0)]  # model-free: nothing rolled out
+    if not keys:
+        return f"{spec.data.task} {spec.agent.algo}: no per-task settings"
     a = spec.agent
     given = {"rollout_length": a.rollout_length, "penalty_coef": a.penalty_coef, "cql_weight": a.cql_weight,
              "adv_weight": a.adv_weight}

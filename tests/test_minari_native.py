@@ -142,10 +142,11 @@ def test_collected_dataset_in_list_info_run_and_report(recorded, monkeypatch, tm
     row = next(ln for ln in res.output.splitlines() if ln.strip().startswith(DID))
     episodes = json.loads((recorded / DID / "data" / "metadata.json").read_text())["total_episodes"]
     assert row.split()[1:5] == ["Hopper-v5", "300", str(episodes), f"[{REF_MIN:g},"]
-    assert "Hopper-v5 (hopper.xml)" in row
+    assert row.split()[5:7] == [f"{REF_MAX:g}]", "Hopper-v5"]  # ref scores, eval env
     res = runner.invoke(app, ["data", "info", DID])
     assert res.exit_code == 0, res.output
     assert '"id": "Hopper-v5"' in res.output and "Minari ref_min_score/ref_max_score -10 / 390" in res.output
+    assert "eval env Hopper-v5 (hopper.xml)" in res.output
     assert "warning" not in res.output
     results = tmp_path / "results"
     res = runner.invoke(app, ["run", "single", "--task", DID, "--profile", "test", "--steps", "200",

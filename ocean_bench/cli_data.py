@@ -319,14 +319,14 @@ def data_export(
     from ocean_bench.config import DataSpec
     from ocean_bench.data import load_dataset
     from ocean_bench.data.minari_export import default_export_id, export_minari
-    from ocean_bench.data.tasks import _MINARI_ID, get_task, minari_root
+    from ocean_bench.data.tasks import MINARI_ID, get_task, minari_root
     from ocean_bench.envs import eval_env_spec
 
     try:
         if fmt != "minari":
             raise OceanBenchError(f"--format must be minari, got {fmt!r}")
         info = get_task(task)
-        if dataset_id is not None and not _MINARI_ID.match(dataset_id):
+        if dataset_id is not None and not MINARI_ID.match(dataset_id):
             raise OceanBenchError(f"--id {dataset_id!r} is not a Minari dataset id (namespace/name-vN)")
         root = out if out is not None else minari_root()
         ds = load_dataset(DataSpec(task=task, source=source, size=size, seed=seed), rebuild=True)

@@ -34,7 +34,7 @@ BUILTIN_KINDS = DATASET_KINDS
 MINARI_KINDS = ("simple", "medium", "expert")
 MINARI_PUBLISHED = tuple(f"mujoco/{env}/{kind}-v0" for env in ENVS for kind in MINARI_KINDS)
 #: Minari's dataset id rule (``namespace/name-vN``; the namespace may have several parts)
-_MINARI_ID = re.compile(r"^[\w:.-]+(?:/[\w:.-]+)*/[\w:.-]+-v\d+$")
+MINARI_ID = re.compile(r"^[\w:.-]+(?:/[\w:.-]+)*/[\w:.-]+-v\d+$")
 #: Gymnasium env names (``Hopper`` of ``Hopper-v5``) -> ocean-bench env
 GYM_NAMES = {"HalfCheetah": "halfcheetah", "Hopper": "hopper", "Walker2d": "walker2d"}
 #: what a score is normalized against: D4RL's constants, or a Minari dataset's own ``ref_min_score``
@@ -152,7 +152,7 @@ def _supported() -> str:
 
 
 def _minari_task(dataset_id: str) -> TaskInfo:
-    if not _MINARI_ID.match(dataset_id):
+    if not MINARI_ID.match(dataset_id):
         raise OceanBenchError(f"unknown task {dataset_id!r}: not a Minari dataset id (namespace/name-vN, e.g. "
                               f"{MINARI_PUBLISHED[0]})")
     parts = dataset_id.split("/")

@@ -42,6 +42,7 @@ from ocean_bench.data.d4rl import _READ_ERRORS, one_line
 from ocean_bench.data.dataset import Dataset
 from ocean_bench.data.summary import DataSummary, episode_returns
 from ocean_bench.data.tasks import (
+    MINARI_PUBLISHED,
     TaskInfo,
     get_task,
     is_minari_id,
@@ -82,8 +83,9 @@ def read_metadata(data_dir: Path) -> dict:
     """``metadata.json`` of a Minari dataset; checks that its data is stored as HDF5."""
     path = data_dir / METADATA_FILE
     if not data_dir.exists():
-        did = data_dir.parent.relative_to(minari_root()) if data_dir.is_relative_to(minari_root()) else None
-        how = f"fetch it with `ocean-bench data fetch {did}`" if did else "download it with minari"
+        did = str(data_dir.parent.relative_to(minari_root())) if data_dir.is_relative_to(minari_root()) else None
+        how = (f"fetch it with `ocean-bench data fetch {did}`" if did in MINARI_PUBLISHED
+               else "download it with minari")
         raise OceanBenchError(f"{data_dir}: Minari dataset not found; {how} or set MINARI_DATASETS_PATH to the "
                               f"folder that holds it")
     meta = read_minari_metadata(data_dir)
@@ -165,7 +167,8 @@ def _open_main(data_dir: Path):
         raise _bad(path, f"not a readable HDF5 file (truncated or corrupt: {exc})") from None
 
 
-def _flags(terminations: np.ndarray, truncations: np.ndarray, keep_last: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def _flags(terminations: np.ndarray, truncations: np.ndarray,
+           keep_last: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(terminals, timeouts) of one episode; ``keep_last``: the flags of its last step as stored (the last
     episode of a ``data export`` whose source data end inside an episode)."""
     term = terminations.astype(bool)

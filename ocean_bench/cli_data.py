@@ -135,13 +135,73 @@ def data_list(
         for row in rows:
             table.add_row(task, *row)
     console.print(table)
+    _minari_table(problems)
     for p in problems:
         err_console.print(f"[yellow]warning:[/] {escape(p)}", highlight=False, soft_wrap=True)
 
 
+def _ref_text(ref: dict | None) -> str:
+    return "D4RL's constants" if ref is None else f"[{ref['min']:g}, {ref['max']:g}]"
+
+
+def minari_facts(dataset_id: str) -> tuple[dict, list[str]]:
+    """What ``data list`` and ``data info`` show of a local Minari dataset ({id, env, steps, episodes,
+    ref, eval_env}, each a string) and its problems (warnings, one line each). Never raises."""
+    from ocean_bench.data.minari import env_spec_problem, minari_data_dir, read_metadata
+    from ocean_bench.data.tasks import get_task, recorded_env_spec, score_reference
+    from ocean_bench.envs import eval_env_spec
+
+    facts = {"id": dataset_id, "env": "-", "steps": "-", "episodes": "-", "ref": "-", "eval_env": "-"}
+    problems: list[str] = []
+    try:
+        meta = read_metadata(minari_data_dir(dataset_id))
+    except OceanBenchError as exc:
+        return facts, [str(exc)]
+    spec = recorded_env_spec(meta)
+    facts["env"] = spec["id"] if spec else "none recorded"
+    facts["steps"] = f"{meta['total_steps']:,}" if isinstance(meta.get("total_steps"), int) else "?"
+    facts["episodes"] = f"{meta['total_episodes']:,}" if isinstance(meta.get("total_episodes"), int) else "?"
+    try:
+        facts["ref"] = _ref_text(score_reference(meta, dataset_id))
+    except OceanBenchError as exc:
+        problems.append(str(exc))
+    if (problem := env_spec_problem(meta)) is not None:
+        problems.append(f"Minari dataset {dataset_id}: {problem}; a run on it is refused")
+    try:
+        get_task(dataset_id)
+        env = eval_env_spec(dataset_id, "minari", spec)
+        facts["eval_env"] = f"{env.env_id} ({env.model_file})"
+        if spec is None and problem is None:
+            problems.append(f"Minari dataset {dataset_id}: metadata.json records no env_spec; runs evaluate on "
+                            f"{env.env_id}")
+    except OceanBenchError as exc:
+        problems.append(f"{exc}; a run on it is refused")
+    return facts, problems
+
+
+def _minari_table(problems: list[str]) -> None:
+    """The Minari datasets present under the Minari root (every id, D4RL-named or not)."""
+    from ocean_bench.data.minari import local_minari_ids, minari_root
+
+    ids = local_minari_ids()
+    table = Table(title=f"Minari datasets under {minari_root()} (ref: the reference scores runs normalize against)",
+                  box=box.SIMPLE_HEAD, pad_edge=False, padding=(0, 1, 0, 0))
+    for col in ("id", "env", "steps", "episodes", "ref", "eval env"):
+        table.add_column(col, no_wrap=col in ("id", "env", "ref"),
+                         justify="right" if col in ("steps", "episodes") else "left")
+    for did in ids:
+        facts, probs = minari_facts(did)
+        problems.extend(probs)
+        table.add_row(*(escape(facts[k]) for k in ("id", "env", "steps", "episodes", "ref", "eval_env")))
+    if not ids:
+        table.caption = escape("none; fetch one with `ocean-bench data fetch mujoco/hopper/simple-v0`")
+    console.print(table)
+
+
 @data_app.command("info")
 def data_info(
-    task: str = typer.Argument(..., help="D4RL task name, e.g. hopper-medium-replay-v2."),
+    task: str = typer.Argument(..., help="D4RL task name (e.g. hopper-medium-replay-v2) or Minari dataset id "
+                                         "(e.g. mujoco/hopper/simple-v0)."),
     source: str = typer.Option("auto", help="builtin | d4rl | minari | auto."),
     size: int = typer.Option(None, help="Transitions of the built-in dataset (default: the full size)."),
     rebuild: bool = typer.Option(False, "--rebuild", help="Generate an unreadable cached built-in set again."),
@@ -166,28 +226,61 @@ def data_info(
         table.add_row(name, str(tuple(arr.shape)), str(arr.dtype))
     console.print(table)
     returns = ds.episode_returns()
-    scores = info.normalize(returns)
+    scored = info.scored_with(ds.meta.get("score_reference"))
+    scores = scored.normalize(returns)
     console.print(f"transitions {len(ds):,}  episodes {len(returns):,}  terminals {int(ds.terminals.sum()):,}  "
                   f"timeouts {int(ds.timeouts.sum()):,}", highlight=False)
     console.print(f"episode return mean {returns.mean():.1f}  std {returns.std():.1f}  min {returns.min():.1f}  "
                   f"max {returns.max():.1f}", highlight=False)
-    console.print(f"normalized score (D4RL ref min/max) mean {scores.mean():.1f}  min {scores.min():.1f}  "
-                  f"max {scores.max():.1f}", highlight=False)
+    ref = ("D4RL ref min/max" if scored.reference == "d4rl" else "the dataset's Minari ref_min_score/ref_max_score")
+    console.print(f"normalized score ({ref} {scored.ref_min:g} / {scored.ref_max:g}) mean {scores.mean():.1f}  "
+                  f"min {scores.min():.1f}  max {scores.max():.1f}", highlight=False)
     for key, value in ds.meta.items():
         if isinstance(value, (str, int, float, bool)) or value is None:
             console.print(f"{key}: {value}", highlight=False, soft_wrap=True)
+    if ds.source == "minari":
+        _print_minari(ds)
+
+
+def _print_minari(ds) -> None:
+    """The Minari facts of ``ds``'s dataset, the env spec its metadata records, and its problems as warnings."""
+    from ocean_bench.data.minari import minari_data_dir, minari_id, read_metadata
+
+    did = minari_id(ds.task)
+    facts, problems = minari_facts(did)
+    console.print(escape(f"minari: id {did}  env {facts['env']}  steps {facts['steps']}  episodes "
+                         f"{facts['episodes']}  ref scores {facts['ref']}  eval env {facts['eval_env']}"),
+                  highlight=False, soft_wrap=True)
+    meta = read_metadata(minari_data_dir(did))
+    for key in ("env_spec", "eval_env_spec"):
+        console.print(escape(f"{key}: {meta.get(key)}"), highlight=False, soft_wrap=True)
+    for p in problems:
+        err_console.print(f"[yellow]warning:[/] {escape(p)}", highlight=False, soft_wrap=True)
 
 
 @data_app.command("fetch")
 def data_fetch(
-    task: str = typer.Argument(..., help="D4RL task name, e.g. hopper-medium-replay-v2."),
+    task: str = typer.Argument(..., help="D4RL task name (e.g. hopper-medium-replay-v2) or Minari dataset id "
+                                         "(e.g. mujoco/hopper/simple-v0)."),
     base_url: str = typer.Option(None, help="Where the files are published (default: D4RL's gym_mujoco_v2 folder)."),
-    dest: Path = typer.Option(None, help="Folder to write to (default: $D4RL_DATASET_DIR or ~/.d4rl/datasets)."),
+    dest: Path = typer.Option(None, help="Folder to write to (default: $D4RL_DATASET_DIR or ~/.d4rl/datasets; for a "
+                                         "Minari id the Minari root, $MINARI_DATASETS_PATH or ~/.minari/datasets)."),
 ) -> None:
-    """Download a task's D4RL file (resumes an interrupted download)."""
+    """Download a task's D4RL file (resumes an interrupted download), or a Minari dataset through Minari's
+    own client (the `minari` extra)."""
     from ocean_bench.data.d4rl import d4rl_dir, d4rl_filename
-    from ocean_bench.data.fetch import BASE_URL, d4rl_url, fetch_d4rl
+    from ocean_bench.data.fetch import BASE_URL, d4rl_url, fetch_d4rl, fetch_minari
+    from ocean_bench.data.tasks import is_minari_id
 
+    if is_minari_id(task):
+        try:
+            if base_url is not None:
+                raise OceanBenchError("--base-url is for D4RL files; Minari datasets come from Minari's server")
+            path = fetch_minari(task, dest)
+        except OceanBenchError as exc:
+            _fail(exc)
+        console.print(f"done: {path} (minari.download_dataset)", highlight=False, soft_wrap=True)
+        return
     try:
         target = (dest or d4rl_dir()) / d4rl_filename(task)
         if target.exists():
@@ -204,6 +297,57 @@ def data_fetch(
     except OceanBenchError as exc:
         _fail(exc)
     console.print(f"done: {path}", highlight=False, soft_wrap=True)
+
+
+@data_app.command("export")
+def data_export(
+    task: str = typer.Argument(..., help="D4RL task name or Minari dataset id."),
+    fmt: str = typer.Option(..., "--format", help="Output format: minari."),
+    out: Path = typer.Option(None, help="Minari root to write under (default: $MINARI_DATASETS_PATH or "
+                                        "~/.minari/datasets)."),
+    dataset_id: str = typer.Option(None, "--id", help="Minari id of the export (default: "
+                                                      "mujoco/<env>/<kind>-<source>-v0)."),
+    source: str = typer.Option("auto", help="builtin | d4rl | minari | auto."),
+    size: int = typer.Option(None, help="Transitions of the built-in dataset (default: the full size)."),
+    seed: int = typer.Option(0, help="Generation seed of the built-in dataset."),
+    author: str = typer.Option("ocean-bench", help="Minari's author field."),
+    author_email: str = typer.Option(None, help="Minari's author_email field (default: left out)."),
+) -> None:
+    """Write a dataset (built-in, a D4RL file, a Minari dataset) in Minari's layout, with its env spec,
+    reference scores and ocean-bench data fingerprint in the metadata: copy the folder to another
+    machine's Minari root to run on exactly these data there."""
+    from ocean_bench.config import DataSpec
+    from ocean_bench.data import load_dataset
+    from ocean_bench.data.minari_export import default_export_id, export_minari
+    from ocean_bench.data.tasks import MINARI_ID, get_task, minari_root
+    from ocean_bench.envs import eval_env_spec
+
+    try:
+        if fmt != "minari":
+            raise OceanBenchError(f"--format must be minari, got {fmt!r}")
+        info = get_task(task)
+        if dataset_id is not None and not MINARI_ID.match(dataset_id):
+            raise OceanBenchError(f"--id {dataset_id!r} is not a Minari dataset id (namespace/name-vN)")
+        root = out if out is not None else minari_root()
+        ds = load_dataset(DataSpec(task=task, source=source, size=size, seed=seed), rebuild=True)
+        did = dataset_id or default_export_id(task, ds.source)
+        if (root / did).exists():
+            raise OceanBenchError(f"{root / did} already exists; remove it or choose another --id")
+        env = eval_env_spec(task, ds.source, ds.meta.get("env_spec"))
+        ref = ds.meta.get("score_reference")
+        if ref is None:
+            lo, hi, note = info.ref_min, info.ref_max, (f"D4RL's constants for {info.env}, which ocean-bench "
+                                                        f"normalizes {ds.source} data with")
+        else:
+            lo, hi, note = ref["min"], ref["max"], f"those of the source Minari dataset {task}"
+        data_dir = export_minari(ds, did, root, env.env_id, env.kwargs, (lo, hi), note, author, author_email)
+    except OceanBenchError as exc:
+        _fail(exc)
+    console.print(escape(f"wrote {did} ({len(ds):,} transitions, fingerprint {ds.fingerprint}, env {env.env_id}, "
+                         f"ref scores [{lo:g}, {hi:g}]) -> {data_dir}"), highlight=False, soft_wrap=True)
+    if out is not None and root.resolve() != minari_root().resolve():
+        console.print(escape(f"run on it with MINARI_DATASETS_PATH={root} ocean-bench run single --task {did}"),
+                      highlight=False, soft_wrap=True)
 
 
 def _step_progress(total: int, description: str):

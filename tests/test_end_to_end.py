@@ -8,6 +8,7 @@ from typer.testing import CliRunner
 
 from ocean_bench.cli import app
 from ocean_bench.config import AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec
+from ocean_bench.record import COLUMNS as RECORD_COLUMNS
 from ocean_bench.store import read_manifest
 from ocean_bench.train import run
 
@@ -21,6 +22,7 @@ EXPECTED_COLUMNS = {
     "rollout_u_policy_q50", "rollout_u_policy_q90", "rollout_u_stored_q10", "rollout_u_stored_q50",
     "rollout_u_stored_q90", "rollout_u_max", "dynamics_holdout_mse", "wall_time_s", "cql_weight", "adv_weight",
     "cql_gap", "cql_alpha", "adv_loss", "nll_loss", "tail", "tail_score", "noise_centre", "uncertainty_scope",
+    "score_reference", "score_ref_min", "score_ref_max", *RECORD_COLUMNS.values(),
 }
 
 

@@ -38,12 +38,14 @@ from pathlib import Path
 
 import ocean_bench
 from ocean_bench import OceanBenchError
-from ocean_bench.config import AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec
+from ocean_bench.config import ALGOS, AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec
 from ocean_bench.profiles import PROFILES, apply_profile, profile_keys
 
 SECTIONS = {"data": DataSpec, "dynamics": DynamicsConfig, "agent": AgentConfig, "rollout": RolloutConfig}
 ALIASES = {"task": "data.task", "algo": "agent.algo", "rollout": "rollout.strategy", "source": "data.source"}
 TOP_KEYS = ("description", "profile", "seeds", "paper_total_steps", "defaults", "matrix", "overrides")
+#: the most seeds a suite (file or ``--seeds``) may ask for
+MAX_SEEDS = 1000
 RUN_FIELDS = {f.name: f for f in fields(RunSpec) if f.name not in (*SECTIONS, "seed", "suite", "profile")}
 
 
@@ -96,6 +98,11 @@ def _type_ok(value, hint) -> bool:
     if hint is int:
         return isinstance(value, int) and not isinstance(value, bool)
     return isinstance(value, hint)
+
+
+def _is_int(value) -> bool:
+    """An int that is not a bool (TOML's ``true`` is no seed or step count)."""
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def _admits_int(hint) -> bool:
@@ -190,17 +197,23 @@ def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] |
     for key in raw:
         if key not in TOP_KEYS:
             chk.fail(key, f"unknown top-level key; allowed: {', '.join(TOP_KEYS)}")
+    for key in ("description", "profile"):
+        if key in raw and not isinstance(raw[key], str):
+            chk.fail(key, f"{raw[key]!r} has the wrong type; expected one string"
+                     + (f" ({', '.join(PROFILES)})" if key == "profile" else ""))
     profile = profile or raw.get("profile", "paper")
     if profile not in PROFILES:
         chk.fail("profile", f"unknown profile {profile!r}; allowed: {', '.join(PROFILES)}")
     raw_seeds = raw.get("seeds", 1)
     if seeds is None:
-        if isinstance(raw_seeds, int) and not isinstance(raw_seeds, bool) and raw_seeds > 0:
+        if _is_int(raw_seeds) and 0 < raw_seeds <= MAX_SEEDS:
             seeds = list(range(raw_seeds))
-        elif isinstance(raw_seeds, list) and raw_seeds and all(isinstance(s, int) and s >= 0 for s in raw_seeds):
+        elif (isinstance(raw_seeds, list) and 0 < len(raw_seeds) <= MAX_SEEDS
+              and all(_is_int(s) and s >= 0 for s in raw_seeds)):
             seeds = list(raw_seeds)
         else:
-            chk.fail("seeds", f"{raw_seeds!r} is not a positive int or a list of ints >= 0")
+            chk.fail("seeds", f"{raw_seeds!r} is not an int in [1, {MAX_SEEDS}] or a list of at most {MAX_SEEDS} "
+                     "ints >= 0")
 
     def settings_of(where: str, table) -> dict:
         if not isinstance(table, dict):
@@ -212,8 +225,10 @@ def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] |
         return out
 
     paper_steps = raw.get("paper_total_steps", {})
-    if not isinstance(paper_steps, dict) or not all(isinstance(v, int) and v > 0 for v in paper_steps.values()):
-        chk.fail("paper_total_steps", "must be a table of algo = positive int")
+    if not isinstance(paper_steps, dict) or not all(k in ALGOS and _is_int(v) and v > 0
+                                                    for k, v in paper_steps.items()):
+        chk.fail("paper_total_steps", f"must be a table of algo ({', '.join(ALGOS)}) = positive int, "
+                 f"got {paper_steps!r}")
     defaults = settings_of("defaults", raw.get("defaults", {}))
     overrides = raw.get("overrides", {})
     if not isinstance(overrides, dict):
@@ -232,7 +247,8 @@ def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] |
         if not isinstance(block, dict):
             chk.fail(where, "must be a table")
         block = dict(block)
-        block.pop("name", None)
+        if not isinstance(block.pop("name", ""), str):
+            chk.fail(f"{where}.name", "has the wrong type; expected one string")
         fixed, axes = {}, {}
         for key, value in _flatten(block).items():
             section, name = chk.resolve(f"{where}.{key}", key)
@@ -310,10 +326,12 @@ def parse_seeds(text: str | None) -> list[int] | None:
                 raise ValueError
             if min(seeds) < 0:
                 raise OceanBenchError(f"--seeds: each seed must be >= 0, got {text!r}")
+            if len(seeds) > MAX_SEEDS:
+                raise OceanBenchError(f"--seeds: at most {MAX_SEEDS} seeds, got {len(seeds)}")
             return seeds
         n = int(text)
     except ValueError:
         raise OceanBenchError(f"--seeds expects N or a comma list, got {text!r}") from None
-    if n < 1:
-        raise OceanBenchError(f"--seeds must be >= 1, got {n}")
+    if not 1 <= n <= MAX_SEEDS:
+        raise OceanBenchError(f"--seeds must be >= 1 and <= {MAX_SEEDS}, got {n}")
     return list(range(n))

@@ -300,3 +300,31 @@ def test_population_must_be_an_integer_of_at_least_one(tmp_path, value):
     suite = _suite(tmp_path, MATRIX)
     _check(tmp_path, ["run", "suite", str(suite), "--population", value, "--results", str(tmp_path / "res")],
            ["--population", "integer >= 1", repr(value)])
+
+
+# --- issue 32: suite values of the wrong kind (a list or table where one value goes) -----------------
+SUITE_KINDS = [
+    ('profile = ["test", "smoke"]\nseeds = 1\n', ["profile", "['test', 'smoke']", "expected one string", "smoke"]),
+    ('profile = {name = "test"}\nseeds = 1\n', ["profile", "expected one string"]),
+    ('profile = "test"\ndescription = ["a", "b"]\nseeds = 1\n', ["description", "expected one string"]),
+    ('profile = "test"\nseeds = [true]\n', ["seeds", "[True]", "ints >= 0"]),
+    ('profile = "test"\nseeds = 1001\n', ["seeds", "1001", "[1, 1000]"]),
+    ('profile = "test"\nseeds = 1\n[paper_total_steps]\nmopo = true\n', ["paper_total_steps", "positive int"]),
+    ('profile = "test"\nseeds = 1\n[paper_total_steps]\nmopp = 5\n', ["paper_total_steps", "mopo, combo"]),
+]
+
+
+@pytest.mark.parametrize("head,needles", SUITE_KINDS, ids=["profile list", "profile table", "description list", "seeds bool", "seeds 1001",
+                                                           "steps bool", "steps unknown algo"])
+def test_suite_value_of_the_wrong_kind_is_one_line(tmp_path, head, needles):
+    suite = tmp_path / "kinds.toml"
+    suite.write_text(head + MATRIX)
+    for cmd in (["status", str(suite)], ["run", "suite", str(suite), "--dry-run"], ["run", "suite", str(suite)]):
+        _check(tmp_path, [*cmd, "--results", str(tmp_path / "res")], [str(suite), *needles])
+
+
+@pytest.mark.parametrize("seeds", ["1001", ",".join(map(str, range(1001)))], ids=["N", "list"])
+def test_cli_seeds_have_a_bound(tmp_path, seeds):
+    suite = _suite(tmp_path, MATRIX)
+    for cmd in (["status", str(suite)], ["run", "suite", str(suite), "--dry-run"]):
+        _check(tmp_path, [*cmd, "--seeds", seeds, "--results", str(tmp_path / "res")], ["--seeds", "1000"])

@@ -314,8 +314,11 @@ SUITE_KINDS = [
 ]
 
 
-@pytest.mark.parametrize("head,needles", SUITE_KINDS, ids=["profile list", "profile table", "description list", "seeds bool", "seeds 1001",
-                                                           "steps bool", "steps unknown algo"])
+KIND_IDS = ["profile list", "profile table", "description list", "seeds bool", "seeds 1001", "steps bool",
+            "steps unknown algo"]
+
+
+@pytest.mark.parametrize("head,needles", SUITE_KINDS, ids=KIND_IDS)
 def test_suite_value_of_the_wrong_kind_is_one_line(tmp_path, head, needles):
     suite = tmp_path / "kinds.toml"
     suite.write_text(head + MATRIX)

@@ -109,7 +109,7 @@ def data_list(
                 s = summarize()
             except OceanBenchError as exc:
                 problems.append(str(exc))
-                rows.append((source, "[red]unreadable[/]", "-", "-", "-", where))
+                rows.append((source, "[red]refused[/]", "-", "-", "-", where))
                 continue
             rows.append((source, "yes", f"{s.transitions:,}", f"{s.episodes:,}", _fmt_score(info, s), where))
         cached = _builtin_summaries(task)

@@ -226,6 +226,7 @@ BAD_DATA = {
     "observations as strings": (lambda a: a.update(observations=a["observations"].astype("S8")),
                                 ["observations has dtype", "expected a float array"]),
     "int rewards": (lambda a: a.update(rewards=a["rewards"].astype(np.int64)), ["rewards has dtype int64"]),
+    "actions x1000": (lambda a: a.update(actions=a["actions"] * 1000), ["actions lie in", "bounds [-1, 1]"]),
 }
 
 

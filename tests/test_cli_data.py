@@ -51,7 +51,7 @@ def test_list_shows_every_task_and_what_is_present(homes):
     mi = rows[("walker2d-medium-v2", "minari")]
     mds = load_minari("walker2d-medium-v2")
     assert mi[2:6] == ["yes", f"{len(mds):,}", "3", _score("walker2d-medium-v2", mds)]
-    assert rows[("halfcheetah-expert-v2", "d4rl")][2] == "unreadable"
+    assert rows[("halfcheetah-expert-v2", "d4rl")][2] == "refused"
     assert "halfcheetah_expert-v2.hdf5" in res.stderr and "warning:" in res.stderr
     assert rows[("hopper-expert-v2", "builtin")][2] == "no"  # every built-in set has a row
     after = sorted((cache_dir() / "datasets").glob("*")) if (cache_dir() / "datasets").exists() else []
@@ -83,6 +83,31 @@ def test_info_prints_fields_fingerprint_and_scores(homes):
     assert "metadata/algorithm: SAC" in out
     res = runner.invoke(app, ["data", "info", "hopper-medium-replay-v2"])  # auto finds the D4RL file
     assert res.exit_code == 0 and f"fingerprint={ds.fingerprint}" in res.stdout
+
+
+@pytest.mark.parametrize("source", ["d4rl", "minari"])
+def test_actions_outside_the_bounds_are_refused_by_info_list_and_run_alike(homes, source):
+    """Actions at +-1000 for the tasks' [-1, 1]: `data info` refuses them as a run does, and `data list`
+    marks the file refused with the same line as a warning (issue 32)."""
+    task = "hopper-medium-replay-v2" if source == "d4rl" else "hopper-medium-v2"
+    if source == "d4rl":
+        arrays = d4rl_arrays()
+        arrays["actions"] *= 1000
+        where = str(write_d4rl(d4rl_path(task), arrays))
+    else:
+        eps = minari_episodes()
+        eps[1]["actions"] *= 1000
+        where = str(write_minari(homes / "minari", minari_id(task), eps) / "main_data.hdf5")
+    res = runner.invoke(app, ["data", "info", task, "--source", source])
+    _assert_one_line_error(res, f"{where}: actions lie in [")
+    assert "outside the tasks' bounds [-1, 1]" in res.stderr
+    res = runner.invoke(app, ["data", "list"])
+    assert res.exit_code == 0, res.output
+    assert _rows(res.stdout)[(task, source)][2] == "refused"
+    assert f"warning: {where}: actions lie in [" in res.stderr
+    res = runner.invoke(app, ["run", "single", "--task", task, "--source", source, "--profile", "test",
+                              "--results", str(homes / "res")])
+    _assert_one_line_error(res, f"{where}: actions lie in [", quiet_stdout=False)
 
 
 def test_info_auto_without_data_says_builtin(homes):

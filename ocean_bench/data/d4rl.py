@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ocean_bench import OceanBenchError
-from ocean_bench.data.dataset import Dataset
+from ocean_bench.data.dataset import Dataset, action_bounds_problem
 from ocean_bench.data.summary import DataSummary
 from ocean_bench.data.tasks import TaskInfo, get_task
 
@@ -167,6 +167,13 @@ def _check_finite(path: Path, arrays: dict[str, np.ndarray]) -> None:
                          f"(first: {first_key[0]} row {first_key[1]})")
 
 
+def check_actions(path: Path, actions: np.ndarray) -> None:
+    """One-line error naming ``path`` unless ``actions`` (N, act_dim) lie in the tasks' bounds."""
+    problem = action_bounds_problem(actions)
+    if problem:
+        raise _bad(path, problem)
+
+
 def read_d4rl(path: Path, task: str) -> Dataset:
     """Read one D4RL file as ``task``'s transitions (see the module docstring for the rule)."""
     info = get_task(task)
@@ -189,6 +196,7 @@ def read_d4rl(path: Path, task: str) -> Dataset:
     keep, out_timeouts = qlearning_index(terminals, timeouts)
     if not len(keep):
         raise _bad(path, f"no transitions: all {len(terminals)} steps are timeouts or the file's last step")
+    check_actions(path, raw["actions"][keep])
     obs = raw["observations"].astype(np.float32)
     nxt = raw["next_observations"][keep] if has_next else raw["observations"][keep + 1]
     meta.update({"file": str(path), "raw_steps": n, "skipped_timeout_steps": int(timeouts[: n - 1].sum()),
@@ -223,7 +231,8 @@ def check_d4rl_file(path: Path, task: str) -> int:
 
 
 def summarize_d4rl(task: str, path: Path | None = None) -> DataSummary:
-    """Transitions and episode returns of ``task``'s D4RL file, reading only rewards/terminals/timeouts."""
+    """Transitions and episode returns of ``task``'s D4RL file, reading only rewards/terminals/timeouts
+    and the actions (refused by the rule runs apply: :func:`~ocean_bench.data.dataset.action_bounds_problem`)."""
     from ocean_bench.data.summary import episode_returns
 
     info = get_task(task)
@@ -234,6 +243,7 @@ def summarize_d4rl(task: str, path: Path | None = None) -> DataSummary:
             rewards = _flat(f["rewards"][()]).astype(np.float64)
             terminals = _flat(f["terminals"][()]).astype(bool)
             timeouts = _flat(f["timeouts"][()]).astype(bool)
+            actions = f["actions"][()]
         except OceanBenchError:
             raise
         except _READ_ERRORS as exc:
@@ -241,4 +251,5 @@ def summarize_d4rl(task: str, path: Path | None = None) -> DataSummary:
     keep, out_timeouts = qlearning_index(terminals, timeouts)
     if not len(keep):
         raise _bad(path, f"no transitions: all {len(terminals)} steps are timeouts or the file's last step")
+    check_actions(path, actions[keep])
     return DataSummary("d4rl", str(path), len(keep), episode_returns(rewards[keep], terminals[keep], out_timeouts))

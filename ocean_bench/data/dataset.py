@@ -49,6 +49,21 @@ def read_cache(path: Path, load, rebuild: bool = False):
     return None
 
 
+#: actions may exceed every task's bounds [-1, 1] by this much (float rounding of stored data)
+ACTION_SLACK = 1e-3
+
+
+def action_bounds_problem(actions: np.ndarray) -> str | None:
+    """What is wrong with ``actions`` (N, act_dim) for the tasks' action space [-1, 1], or None. Every
+    reader (D4RL, Minari) and every run refuses the same data by this one rule."""
+    if not actions.size:
+        return None
+    lo, hi = float(np.min(actions)), float(np.max(actions))
+    if lo < -1 - ACTION_SLACK or hi > 1 + ACTION_SLACK:
+        return f"actions lie in [{lo:.4g}, {hi:.4g}], outside the tasks' bounds [-1, 1]"
+    return None
+
+
 @dataclass
 class Dataset:
     """D4RL-style transitions. Shapes: observations/next_observations (N, obs_dim), actions
@@ -75,9 +90,6 @@ class Dataset:
     def __len__(self) -> int:
         return len(self.observations)
 
-    #: actions may exceed every task's bounds [-1, 1] by this much (float rounding of stored data)
-    ACTION_SLACK = 1e-3
-
     def check_trainable(self, min_transitions: int) -> None:
         """One-line error unless a run can train on these data: at least ``min_transitions`` rows, float
         and finite observations, actions, rewards and next observations, actions within [-1, 1]."""
@@ -90,9 +102,9 @@ class Dataset:
                 raise OceanBenchError(f"{where}: {name} has dtype {arr.dtype}, expected a float array")
             if not np.isfinite(arr).all():
                 raise OceanBenchError(f"{where}: {name} has NaN/inf values")
-        lo, hi = float(self.actions.min()), float(self.actions.max())
-        if lo < -1 - self.ACTION_SLACK or hi > 1 + self.ACTION_SLACK:
-            raise OceanBenchError(f"{where}: actions lie in [{lo:.4g}, {hi:.4g}], outside the tasks' bounds [-1, 1]")
+        problem = action_bounds_problem(self.actions)
+        if problem:
+            raise OceanBenchError(f"{where}: {problem}")
 
     @property
     def fingerprint(self) -> str:

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ocean_bench import OceanBenchError
-from ocean_bench.data.d4rl import _READ_ERRORS, one_line
+from ocean_bench.data.d4rl import _READ_ERRORS, check_actions, one_line
 from ocean_bench.data.dataset import Dataset
 from ocean_bench.data.summary import DataSummary, episode_returns
 from ocean_bench.data.tasks import TaskInfo, get_task
@@ -197,6 +197,7 @@ def read_minari(task: str, data_dir: Path | None = None) -> Dataset:
         except _READ_ERRORS as exc:
             raise _bad(path, f"unreadable data (truncated or corrupt HDF5: {exc})") from None
     cat = {k: np.concatenate(v) for k, v in parts.items()}
+    check_actions(path, cat["act"])
     keep_meta = {k: meta[k] for k in ("dataset_id", "minari_version", "total_episodes", "total_steps",
                                       "algorithm_name") if k in meta}
     return Dataset(
@@ -216,12 +217,13 @@ def load_minari(task: str) -> Dataset:
 
 
 def summarize_minari(task: str, data_dir: Path | None = None) -> DataSummary:
-    """Transitions and episode returns, reading only rewards/terminations/truncations."""
+    """Transitions and episode returns, reading only rewards/terminations/truncations and the actions
+    (refused as a run refuses them)."""
     info = get_task(task)
     data_dir = Path(data_dir) if data_dir is not None else minari_data_dir(task)
     meta = read_metadata(data_dir)
     path, f = _open_main(data_dir)
-    rews, terms, touts = [], [], []
+    rews, terms, touts, acts = [], [], [], []
     with f:
         try:
             for g in _episode_groups(f, path, meta):
@@ -230,9 +232,11 @@ def summarize_minari(task: str, data_dir: Path | None = None) -> DataSummary:
                 rews.append(g["rewards"][()].astype(np.float32))
                 terms.append(term)
                 touts.append(tout)
+                acts.append(g["actions"][()])
         except OceanBenchError:
             raise
         except _READ_ERRORS as exc:
             raise _bad(path, f"unreadable data (truncated or corrupt HDF5: {exc})") from None
+    check_actions(path, np.concatenate(acts))
     r, te, to = np.concatenate(rews), np.concatenate(terms), np.concatenate(touts)
     return DataSummary("minari", str(data_dir), len(r), episode_returns(r, te, to))

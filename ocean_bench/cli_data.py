@@ -186,9 +186,11 @@ def data_fetch(
 ) -> None:
     """Download a task's D4RL file (resumes an interrupted download)."""
     from ocean_bench.data.d4rl import d4rl_dir, d4rl_filename
-    from ocean_bench.data.fetch import BASE_URL, d4rl_url, fetch_d4rl
+    from ocean_bench.data.fetch import BASE_URL, check_base_url, d4rl_url, fetch_d4rl
 
     try:
+        if base_url is not None:
+            check_base_url(base_url, "--base-url")
         target = (dest or d4rl_dir()) / d4rl_filename(task)
         if target.exists():
             console.print(f"already present: {target}", highlight=False, soft_wrap=True)

@@ -186,6 +186,13 @@ def test_fetch_command(homes, tmp_path):
     assert len(srv.requests) == 1
 
 
+@pytest.mark.parametrize("url", ["notaurl", "ftp://example.org/d4rl", "http://", "http://[::1", "http://h:99999"])
+def test_fetch_base_url_that_is_no_http_url_is_one_line(homes, url):
+    res = runner.invoke(app, ["data", "fetch", "hopper-medium-v2", "--base-url", url])
+    _assert_one_line_error(res, "--base-url must be an http:// or https:// URL with a host (e.g. http://")
+    assert repr(url) in res.stderr and not (homes / "d4rl").exists()
+
+
 def test_fetch_without_network_leaves_nothing(homes):
     res = runner.invoke(app, ["data", "fetch", "hopper-expert-v2", "--base-url", closed_port_url()])
     _assert_one_line_error(res, "no network", quiet_stdout=False)

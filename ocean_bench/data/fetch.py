@@ -25,7 +25,21 @@ CHUNK = 1 << 20
 _CONTENT_RANGE = re.compile(r"bytes (\d+)-(\d+)/(\d+)")
 
 
+def check_base_url(base_url: str, name: str = "base URL") -> None:
+    """One-line error naming ``name`` unless ``base_url`` is an http:// or https:// URL with a host."""
+    try:
+        parsed = urlparse(base_url)
+        host = parsed.hostname
+        _ = parsed.port  # a port out of range raises ValueError
+    except ValueError:
+        parsed, host = None, None
+    if parsed is None or parsed.scheme not in ("http", "https") or not host:
+        raise OceanBenchError(f"{name} must be an http:// or https:// URL with a host (e.g. {BASE_URL}), "
+                              f"got {base_url!r}")
+
+
 def d4rl_url(task: str, base_url: str = BASE_URL) -> str:
+    check_base_url(base_url)
     return f"{base_url.rstrip('/')}/{d4rl_filename(task)}"
 
 
@@ -44,7 +58,7 @@ def fetch_d4rl(task: str, base_url: str = BASE_URL, dest_dir: Path | None = None
     dest = dest / d4rl_filename(task)
     if dest.exists():
         return dest
-    url = d4rl_url(task, base_url)
+    url = d4rl_url(task, base_url)  # before anything is created
     part = dest.with_name(dest.name + ".part")
     try:
         dest.parent.mkdir(parents=True, exist_ok=True)

@@ -501,6 +501,10 @@ def report(
         console.print(escape(str(f)), highlight=False, soft_wrap=True)
 
 
+#: the largest ``bench --population`` (its networks are allocated at once)
+MAX_BENCH_POPULATION = 1024
+
+
 @app.command("bench")
 def bench(
     seconds: float = typer.Option(0.7, help="Measuring time per item, in 5 windows whose median counts."),
@@ -517,7 +521,7 @@ def bench(
 
     try:
         check_range("--seconds", seconds, "> 0")
-        check_range("--population", population, ">= 1")
+        check_range("--population", population, f"[1, {MAX_BENCH_POPULATION}]")
     except OceanBenchError as exc:
         _fail(exc)
     columns = [("cpu", 1), ("cpu", population)]

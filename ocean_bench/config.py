@@ -104,7 +104,9 @@ def check_choice(what: str, value, allowed: tuple, none_ok: bool = False) -> Non
 #: an interval "[a, b]" / "(a, b)" / "(a, b]" / "[a, b)". None (the default) is always allowed; a tuple
 #: is checked element by element; a word (delta "random", u_T "mean") is checked by its section.
 RANGES = {
-    "data.size": ">= 1", "data.seed": ">= 0",
+    # sizes that allocate have an upper bound, named in the error: data.size 5x the largest D4RL set (2M),
+    # rollout.n 100x the paper's 10 (a rollout step holds B x (n + 1) rows)
+    "data.size": "[1, 10000000]", "data.seed": ">= 0",
     "dynamics.num_members": ">= 1", "dynamics.num_elites": ">= 1", "dynamics.hidden": ">= 1",
     "dynamics.weight_decay": ">= 0", "dynamics.lr": "> 0", "dynamics.batch_size": ">= 1",
     "dynamics.holdout_ratio": "(0, 1)", "dynamics.max_holdout": ">= 1", "dynamics.patience": ">= 1",
@@ -119,7 +121,7 @@ RANGES = {
     "agent.adv_lr": "> 0", "agent.bc_epochs": ">= 0", "agent.bc_batch_size": ">= 1", "agent.bc_lr": "> 0",
     "agent.squash_eps": ">= 0", "agent.combo_actor_hidden": ">= 1", "agent.policy_freq": ">= 1",
     "agent.iql_expectile": "(0, 1)",
-    "rollout.n": ">= 1", "rollout.delta": "> 0", "rollout.u_T": ">= 0", "rollout.lam": "> 0",
+    "rollout.n": "[1, 1000]", "rollout.delta": "> 0", "rollout.u_T": ">= 0", "rollout.lam": "> 0",
     "seed": ">= 0", "total_steps": ">= 1", "eval_every": ">= 1", "eval_episodes": ">= 1",
     "final_eval_episodes": ">= 1", "checkpoint_every": ">= 1", "tail_evals": ">= 1", "tail_eval_every": ">= 1",
 }

@@ -76,7 +76,8 @@ RUN_SINGLE = [
     (["--delta", "0"], ["rollout.delta must be > 0"]),
     (["--u-t", "-1"], ["rollout.u_T must be >= 0", "-1"]),
     (["--seed", "-1"], ["seed must be >= 0", "-1"]),
-    (["--n-explore", "0"], ["rollout.n must be >= 1", "0"]),
+    (["--n-explore", "0"], ["rollout.n must be in [1, 1000]", "0"]),
+    (["--n-explore", "1001"], ["rollout.n must be in [1, 1000]", "1001"]),
     (["--penalty-coef", "-1"], ["agent.penalty_coef must be >= 0", "-1"]),
     # class 6: devices
     (["--device", "foo"], ["unknown device 'foo'", "cpu, cuda"]),
@@ -108,7 +109,8 @@ SUITE_VALUES = [
     ('[defaults.dynamics]\nweight_decay = [-1.0, 0, 0, 0, 0]\n', ["dynamics.weight_decay must be >= 0"]),
     ('[defaults.agent]\nactor_lr = 0\n', ["agent.actor_lr must be > 0"]),
     ('[defaults.rollout]\ndelta = -0.1\n', ["rollout.delta must be > 0"]),
-    ('"rollout.n" = 0\n', ["rollout.n must be >= 1"]),
+    ('"rollout.n" = 0\n', ["rollout.n must be in [1, 1000]"]),
+    ('"rollout.n" = 1001\n', ["rollout.n must be in [1, 1000]", "1001"]),
     ('"data.seed" = -1\n', ["data.seed must be >= 0"]),
     # class 9: every value is checked when the suite expands, so --dry-run refuses it
     ('source = "nope"\n', ["unknown data source 'nope'", "builtin, d4rl"]),
@@ -142,8 +144,14 @@ CLI_NUMBERS = [
     (["regress", "{suite}", "--baseline", "{base}", "--abs-floor", "-5"], ["--abs-floor must be >= 0", "-5"]),
     (["bench", "--seconds", "0"], ["--seconds must be > 0"]),
     (["bench", "--seconds", "-1"], ["--seconds must be > 0"]),
-    (["data", "info", "hopper-random-v2", "--source", "builtin", "--size", "0"], ["data.size must be >= 1"]),
-    (["data", "generate", "hopper-random-v2", "--size", "0"], ["--size must be >= 1"]),
+    (["data", "info", "hopper-random-v2", "--source", "builtin", "--size", "0"],
+     ["data.size must be in [1, 10000000]"]),
+    (["data", "info", "hopper-random-v2", "--source", "builtin", "--size", "1000000000000"],
+     ["data.size must be in [1, 10000000]", "1000000000000"]),
+    (["data", "generate", "hopper-random-v2", "--size", "0"], ["--size must be in [1, 10000000]"]),
+    (["data", "generate", "hopper-random-v2", "--size", "1000000000000"], ["--size must be in [1, 10000000]"]),
+    (["bench", "--population", "1000000000000"], ["--population must be in [1, 1024]", "1000000000000"]),
+    (["bench", "--population", "0"], ["--population must be in [1, 1024]"]),
     (["data", "generate", "hopper-random-v2", "--seed", "-1"], ["--seed must be >= 0"]),
 ]
 

@@ -189,9 +189,11 @@ def run_suite(
         _print_matrix(s, specs, group_populations(specs, k))
         return
     states = {sp.run_id: run_state(results, sp) for sp in specs}
+    todo = [sp for sp in specs if states[sp.run_id].state != "done"]
     try:
-        check_writable(results, s.name)
-        for sp in specs:
+        if todo:  # a store whose runs are all done is only read: it may be read-only
+            check_writable(results, s.name)
+        for sp in todo:
             if states[sp.run_id].state == "damaged":
                 dest = move_aside(results, sp.suite, sp.run_id)
                 _warn(f"{states[sp.run_id].error}: moved its files to {dest}; training {sp.run_id} again")
@@ -199,7 +201,6 @@ def run_suite(
         _fail(exc)
     except OSError as exc:
         _fail(OceanBenchError(f"cannot move a damaged run aside in {results} ({exc.strerror}: {exc.filename})"))
-    todo = [sp for sp in specs if states[sp.run_id].state != "done"]
     pops = group_populations(todo, k)
     console.print(f"suite [bold]{escape(s.name)}[/] ({s.profile} profile): {len(specs)} runs, "
                   f"{len(specs) - len(todo)} already done, {len(todo)} to run on {backend}"

@@ -340,3 +340,62 @@ def test_cli_seeds_have_a_bound(tmp_path, seeds):
     suite = _suite(tmp_path, MATRIX)
     for cmd in (["status", str(suite)], ["run", "suite", str(suite), "--dry-run"]):
         _check(tmp_path, [*cmd, "--seeds", seeds, "--results", str(tmp_path / "res")], ["--seeds", "1000"])
+
+
+# --- issue 32: a read-only store whose runs are all done is only read -------------------------------
+@pytest.fixture
+def read_only(monkeypatch):
+    """``make(root)``: no file can be created under ``root`` any more, root user included (chmod, plus the
+    immutable flag where the user is root; where neither holds, the store's writes are made to fail)."""
+    import subprocess
+
+    frozen: list[Path] = []
+    folders: list[Path] = []
+
+    def make(root: Path) -> None:
+        folders.extend([root, *(p for p in root.rglob("*") if p.is_dir())])
+        for d in folders:
+            d.chmod(0o555)
+        if os.geteuid() == 0:
+            for d in folders:
+                if subprocess.run(["chattr", "+i", str(d)], capture_output=True).returncode == 0:
+                    frozen.append(d)
+        try:
+            (root / ".probe").write_bytes(b"")
+        except OSError:
+            return
+        (root / ".probe").unlink()
+
+        def refuse(path, write):
+            raise PermissionError(13, "Permission denied", str(path))
+
+        monkeypatch.setattr("ocean_bench.store.write_atomic", refuse)
+
+    yield make
+    for d in frozen:
+        subprocess.run(["chattr", "-i", str(d)], capture_output=True)
+    for d in folders:
+        d.chmod(0o755)
+
+
+def test_run_suite_on_a_read_only_store_whose_runs_are_all_done(tmp_path, read_only):
+    from ocean_bench.store import write_manifest, write_run
+    from ocean_bench.suites import load_suite
+
+    res = tmp_path / "res"
+    suite = _suite(tmp_path, MATRIX, seeds="2")
+    for sp in load_suite(str(suite)).specs:
+        rid = write_synthetic_run(tmp_path / "src", "bad", "hopper-random-v2", "mopo", "mbpo", sp.seed, [1.0, 2.0],
+                                  profile="test")
+        df = pd.read_parquet(tmp_path / "src" / "bad" / "runs" / f"{rid}.parquet")
+        write_run(res, "bad", sp.run_id, df.assign(run_id=sp.run_id, config_hash=sp.config_hash))
+        write_manifest(res, "bad", sp.run_id, {"status": "done"})
+    before = _snapshot(res)
+    read_only(res)
+    out = runner.invoke(app, ["run", "suite", str(suite), "--results", str(res)])
+    assert out.exit_code == 0, out.output
+    assert "2 runs, 2 already done, 0 to run" in out.output and "error" not in out.output
+    assert _snapshot(res) == before
+    # a run still to train is refused before any work: its result could not be written
+    _check(tmp_path, ["run", "suite", str(suite), "--seeds", "3", "--results", str(res)], ["cannot write", str(res)])
+    assert _snapshot(res) == before

@@ -176,7 +176,10 @@ def run_population(specs: list[RunSpec], results_root: Path,
         write_manifest(results_root, spec.suite, spec.run_id, manifests[spec.run_id])
     ckpts = [checkpoint_path(results_root, s) for s in specs]
     try:
-        outcomes = _train(specs, progress, ckpts)
+        by_seed: dict[int, tuple] = {}
+        for group, paths, states in _checkpoint_groups(specs, ckpts):
+            by_seed.update(zip((s.seed for s in group), _train(group, progress, paths, states)))
+        outcomes = [by_seed[s.seed] for s in specs]
     except BaseException as exc:
         for spec in specs:
             _write_failed(results_root, spec, manifests[spec.run_id], exc)
@@ -241,17 +244,24 @@ def _load_checkpoint(path: Path, dev: str) -> dict | None:
         return None
 
 
-def _load_population(paths: list[Path], dev: str) -> list[dict] | None:
-    """Every seed's checkpoint, when all have one at the same step; else None (start from step 0)."""
-    states = [_load_checkpoint(p, dev) for p in paths]
-    if all(s is None for s in states):
-        return None
-    steps = {s["step"] if s is not None else None for s in states}
-    if len(steps) != 1:
-        print(f"warning: the seeds' checkpoints are at different steps ({', '.join(map(str, sorted(steps, key=str)))});"
-              " the population starts from step 0", file=sys.stderr)
-        return None
-    return states
+def _checkpoint_groups(specs: list[RunSpec], paths: list[Path]) -> list[tuple[list[RunSpec], list[Path], list | None]]:
+    """The population split by where its seeds resume: (specs, checkpoint paths, their checkpoints) per
+    step a seed's checkpoint is at, resumed in that order, then the seeds without a readable checkpoint
+    (checkpoints None: from step 0). A seed's numbers do not depend on its companions, so one damaged or
+    missing checkpoint restarts only its own seed."""
+    groups: dict[int | None, list] = {}
+    for spec, path in zip(specs, paths):
+        state = _load_checkpoint(path, spec.device)
+        groups.setdefault(None if state is None else int(state["step"]), []).append((spec, path, state))
+    if len(groups) > 1:
+        print("warning: the seeds' checkpoints are at different steps; "
+              + "; ".join(f"seed{'s' * (len(g) > 1)} {', '.join(str(s.seed) for s, _, _ in g)} "
+                          + (f"resume from step {step}" if step is not None else "start from step 0")
+                          for step, g in sorted(groups.items(), key=lambda kv: -1 if kv[0] is None else kv[0])),
+              file=sys.stderr)
+    order = sorted(groups, key=lambda step: -1 if step is None else step, reverse=True)
+    return [([s for s, _, _ in groups[k]], [p for _, p, _ in groups[k]],
+             None if k is None else [st for _, _, st in groups[k]]) for k in order]
 
 
 class _Population:
@@ -302,8 +312,9 @@ class _Population:
         return [{k: table[k][p] for k in ROLLOUT_KEYS} for p in range(P)]
 
 
-def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path]) -> list[tuple]:
-    """Train the population; per seed (rows DataFrame, manifest extras) or (exception, None)."""
+def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path], states: list[dict] | None = None) -> list[tuple]:
+    """Train the population, from step 0 or (``states``: every seed's checkpoint, all at one step) from
+    there; per seed (rows DataFrame, manifest extras) or (exception, None)."""
     t0 = time.perf_counter()
     spec = specs[0]  # every field but the seed is the same for all
     P, seeds, dev = len(specs), [s.seed for s in specs], spec.device
@@ -357,7 +368,6 @@ def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path]) -> list[tuple
     pop = _Population(specs)
     timing = {"rollout_s": 0.0, "update_s": 0.0, "eval_s": 0.0}
     first_step, elapsed_before = 1, 0.0
-    states = _load_population(ckpt_paths, dev)
     if states is not None:
         agent.load_state_dict(merge_states([s["agent"] for s in states]))
         if model is not None:

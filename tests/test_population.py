@@ -66,6 +66,25 @@ def test_an_interrupted_population_resumes_every_seed_to_identical_numbers(tmp_p
         assert not (tmp_path / "cut" / s.suite / "_checkpoints" / f"{s.run_id}.pt").exists()
 
 
+def test_a_damaged_checkpoint_restarts_only_its_own_seed(tmp_path, capsys):
+    """Stopped at step 150 (checkpoints at 100), then seed 1's checkpoint cut short: seeds 0 and 2 resume
+    from step 100, seed 1 trains again from step 0, and every seed's rows equal an uninterrupted
+    population's (issue 32: the valid checkpoints were thrown away and every seed restarted)."""
+    specs = [RunSpec(**{**tiny_spec("mbpo", seed=s).__dict__, "total_steps": 200,
+                        "checkpoint_every": 100}) for s in (0, 1, 2)]
+    full = run_population(specs, tmp_path / "full")
+    with pytest.raises(_Interrupt):
+        run_population(specs, tmp_path / "cut", _stop_at(150))
+    damaged = tmp_path / "cut" / specs[1].suite / "_checkpoints" / f"{specs[1].run_id}.pt"
+    damaged.write_bytes(damaged.read_bytes()[:200])
+    resumed = run_population(specs, tmp_path / "cut")
+    err = capsys.readouterr().err
+    assert f"checkpoint {damaged} is unreadable" in err and "seeds 0, 2 resume from step 100" in err
+    for s, start in zip(specs, (100, 0, 100)):
+        assert read_manifest(tmp_path / "cut", s.suite, s.run_id)["resumed_from_step"] == start
+        pd.testing.assert_frame_equal(_rows(resumed[s.run_id]), _rows(full[s.run_id]))
+
+
 def test_a_diverging_seed_fails_alone_and_its_companions_finish_unchanged(tmp_path, monkeypatch):
     """Seed 1's model rewards turn NaN: seed 1 fails with the divergence, seeds 0 and 2 finish with the
     numbers they have without it (a seed's failure does not touch its companions' computations)."""

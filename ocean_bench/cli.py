@@ -386,6 +386,10 @@ def status(
                       escape(errors[-1]) if errors else "")
     console.print(table)
     console.print(", ".join(f"{totals[st]} {st}" for st in STATES))
+    for states in cells.values():  # a done run with a file the report cannot use (its state samples)
+        for r in states:
+            if r.state == "done" and r.error:
+                _warn(r.error)
 
 
 @app.command("regress")

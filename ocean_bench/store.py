@@ -108,6 +108,18 @@ def read_run(path: Path) -> pd.DataFrame:
     return df
 
 
+def read_samples(path: Path) -> pd.DataFrame:
+    """One run's state samples (``kind`` "dataset" | "model", ``obs_0`` ...); :class:`DamagedRun` unless the
+    file is readable Parquet with those columns."""
+    try:
+        df = pd.read_parquet(path)
+    except Exception as exc:  # as read_run: every pyarrow error of a torn file means the same
+        raise DamagedRun(f"samples file {path} is unreadable ({_reason(exc)})") from None
+    if "kind" not in df.columns or not any(str(c).startswith("obs_") for c in df.columns):
+        raise DamagedRun(f"samples file {path} is damaged (no kind and obs_* columns)")
+    return df
+
+
 def move_aside(root: Path, suite: str, run_id: str) -> Path | None:
     """Move a damaged run's files (Parquet, manifest, samples) to ``<root>/<suite>/_damaged/<run_id>.<time>/``
     so that it can be trained again; returns that folder (None when there was nothing to move)."""

@@ -543,3 +543,74 @@ def test_baseline_runs_without_mopo_pairs_show_the_quoted_number_in_other_cells(
     (cells,) = build_tables(load_results(root, "base"))
     assert cells.name == "cells" and to_grid(cells).header[:3] == ["Task", "IQL", "paper (quoted)"]
     assert cells.rows[0].cells[0].paper == paper_score("table1", "iql", False, "hopper-medium-v2")
+
+
+# --- issue 32: a damaged samples file, and a report that fails part way -------------------------------
+def _snapshot(folder):
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _done_store(tmp_path):
+    """Suite mini4's mbpo and ocean seed 0 as done runs under their spec run ids, each with samples; the
+    ocean run's samples file (of the pair the coverage figure draws) is returned."""
+    import pandas as pd
+
+    from ocean_bench.store import run_path, write_manifest, write_run
+    from ocean_bench.suites import load_suite
+
+    write_suite_file(tmp_path, "mini4", 'profile = "smoke"\nseeds = 1\n[[matrix]]\ntask = "hopper-random-v2"\n'
+                                        'algo = "mopo"\nrollout = ["mbpo", "ocean"]\n')
+    root = tmp_path / "results"
+    data = np.random.default_rng(0).normal(size=(300, 4))
+    for sp in load_suite("mini4").specs:
+        rid = write_synthetic_run(tmp_path / "src", "mini4", "hopper-random-v2", "mopo", sp.rollout.strategy, 0,
+                                  [1.0, 2.0], profile="smoke", source="builtin")
+        df = pd.read_parquet(run_path(tmp_path / "src", "mini4", rid))
+        write_run(root, "mini4", sp.run_id, df.assign(run_id=sp.run_id))
+        write_manifest(root, "mini4", sp.run_id, {"status": "done"})
+        write_synthetic_samples(root, "mini4", sp.run_id, data, data[:100] * 0.5)
+        if sp.rollout.strategy == "ocean":
+            samples = root / "mini4" / "_samples" / f"{sp.run_id}.parquet"
+    return root, samples
+
+
+def test_a_damaged_samples_file_is_flagged_and_its_figure_left_out(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    root, samples = _done_store(tmp_path)
+    samples.write_bytes(samples.read_bytes()[:300])
+    r = runner.invoke(app, ["status", "mini4", "--results", str(root)], env={"COLUMNS": "200"})
+    assert r.exit_code == 0, r.output
+    assert "2 done" in r.stdout and f"warning: samples file {samples} is unreadable" in r.stderr
+    r = runner.invoke(app, ["report", "mini4", "--results", str(root), "--out", str(tmp_path / "rep")])
+    assert r.exit_code == 0 and "Traceback" not in r.output, r.output
+    assert f"warning: samples file {samples} is unreadable" in r.stderr and "coverage figure is left out" in r.stderr
+    rep = tmp_path / "rep" / "mini4"
+    assert (rep / "index.html").exists() and not (rep / "figures" / "coverage.png").exists()
+    assert "the coverage figure is left out" in (rep / "report.md").read_text()
+
+
+def test_a_failing_report_leaves_no_partial_folder_and_the_last_good_one(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    root, _ = _done_store(tmp_path)
+    out = tmp_path / "rep"
+
+    def disk_full(*args, **kwargs):
+        raise OSError(28, "No space left on device", str(out / "mini4" / "index.html"))
+
+    with monkeypatch.context() as m:  # the first report fails: no folder at all
+        m.setattr("ocean_bench.report.build.page", disk_full)
+        r = runner.invoke(app, ["report", "mini4", "--results", str(root), "--out", str(out)])
+        assert r.exit_code == 2 and r.stderr.startswith("error: cannot write the report"), r.output
+        assert not out.exists() or list(out.iterdir()) == []
+    assert runner.invoke(app, ["report", "mini4", "--results", str(root), "--out", str(out)]).exit_code == 0
+    good = _snapshot(out)
+    assert "mini4/index.html" in good and "mini4/figures/coverage.png" in good
+    write_synthetic_run(root, "mini4", "hopper-random-v2", "mopo", "mbpo", 1, [30.0, 40.0], profile="smoke",
+                        source="builtin")  # the next report's tables differ
+    with monkeypatch.context() as m:
+        m.setattr("ocean_bench.report.build.page", disk_full)
+        r = runner.invoke(app, ["report", "mini4", "--results", str(root), "--out", str(out)])
+        assert r.exit_code == 2, r.output
+    assert _snapshot(out) == good  # the earlier report as it was, nothing beside it
+    assert runner.invoke(app, ["report", "mini4", "--results", str(root), "--out", str(out)]).exit_code == 0
+    assert _snapshot(out) != good and sorted(p.name for p in out.iterdir()) == ["mini4"]

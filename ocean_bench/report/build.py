@@ -7,6 +7,8 @@ Output under ``<out>/<suite>/``: ``tables/<name>.md|.tex``, ``figures/<name>.png
 from __future__ import annotations
 
 import io
+import os
+import shutil
 from pathlib import Path
 
 import matplotlib
@@ -41,18 +43,47 @@ def _render(plot: figs.Plot) -> tuple[bytes, bytes]:
 
 def write_report(root: Path, suite: str, out: Path, profile: str | None = None, warn=None) -> list[Path]:
     """Render suite ``suite`` of results root ``root`` into ``out/<suite>/``; returns the files written.
-    Raises OceanBenchError for an unknown suite, no results, or mixed profiles without ``profile``."""
+    Raises OceanBenchError for an unknown suite, no results, or mixed profiles without ``profile``.
+    The report is written into a folder beside ``out/<suite>/`` and moved into its place when whole: a
+    failing report leaves no partial folder, and an earlier report of the suite stays as it was."""
     res = load_results(root, suite, profile, warn=warn)
     base = Path(out) / suite
+    tmp = base.with_name(f".{suite}.tmp{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        written = _write_all(res, tmp, warn)
+        _replace_folder(tmp, base)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return [base / p.relative_to(tmp) for p in written]
+
+
+def _replace_folder(new: Path, dest: Path) -> None:
+    """Put folder ``new`` at ``dest``; a folder already there is moved aside first and removed after (two
+    renames: should the process die between them, the old report is left at ``.<name>.old<pid>``)."""
+    old = dest.with_name(f".{dest.name}.old{os.getpid()}")
+    if dest.exists():
+        os.replace(dest, old)
+    try:
+        os.replace(new, dest)
+    except BaseException:
+        if old.exists():
+            os.replace(old, dest)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _write_all(res, base: Path, warn) -> list[Path]:
+    """Every file of the report of ``res`` into the new folder ``base``; the files written."""
     written: list[Path] = []
     tables = [to_grid(t) for t in build_tables(res)]
     aggregates = aggregate_grids(res)
     for g in [*tables, *aggregates]:
         _write(base / "tables" / f"{g.name}.md", markdown(g), written)
-        _write(base / "tables" / f"{g.name}.tex", latex(g, f"tab:{suite}-{g.name}"), written)
+        _write(base / "tables" / f"{g.name}.tex", latex(g, f"tab:{res.suite}-{g.name}"), written)
 
     with matplotlib.rc_context(RC):
-        plots = [figs.figure3(res), figs.learning_curves(res), figs.coverage(res)]
+        plots = [figs.figure3(res), figs.learning_curves(res), figs.coverage(res, warn)]
         plots.append(figs.aggregate_plot(method_aggregates(res), (
             "IQM and mean of the final normalized scores per method: black tick = point estimate, bar = 95% "
             "stratified bootstrap interval (numbers and method in the Aggregate scores table). " + describe(res))))
@@ -65,12 +96,11 @@ def write_report(root: Path, suite: str, out: Path, profile: str | None = None, 
             _write(base / "figures" / f"{p.name}.svg", svg, written)
             rendered.append((p.name, p.title, png, p.caption))
 
-    warn = warning(res)
-    _write(base / "report.md", _report_md(res.suite, res.description, warn, tables, aggregates, rendered, res.notes),
+    caveat = warning(res)
+    _write(base / "report.md", _report_md(res.suite, res.description, caveat, tables, aggregates, rendered,
+                                          res.notes), written)
+    _write(base / "index.html", page(res.suite, res.description, caveat, tables, aggregates, rendered, res.notes),
            written)
-    _write(base / "index.html", page(res.suite, res.description, warn, tables, aggregates, rendered, res.notes),
-           written)
-    _remove_stale(base, written)
     return written
 
 
@@ -89,12 +119,3 @@ def _report_md(suite: str, description: str, warn: str, tables: list[Grid], aggr
     if notes:
         parts += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
     return "\n".join(parts)
-
-
-def _remove_stale(base: Path, written: list[Path]) -> None:
-    """Drop tables and figures an earlier report of this suite wrote that this one did not."""
-    keep = set(written)
-    for sub, exts in (("tables", (".md", ".tex")), ("figures", (".png", ".svg"))):
-        for f in sorted((base / sub).glob("*")):
-            if f.suffix in exts and f not in keep:
-                f.unlink()

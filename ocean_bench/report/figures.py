@@ -19,6 +19,7 @@ from ocean_bench.report.provenance import describe
 from ocean_bench.report.results import DEFAULTS, CellKey, SuiteResults
 from ocean_bench.report.summary import MethodAggregate
 from ocean_bench.report.tables import method_sort, rollout_caption, rollout_texts
+from ocean_bench.store import DamagedRun, read_samples
 
 BAND = "shaded: mean +- one std over seeds"
 ROLLOUT_COLORS = {"mbpo": "#4C72B0", "ocean": "#DD8452", "noise": "#55A868", "truncation": "#8172B3"}
@@ -157,7 +158,7 @@ def figure3(res: SuiteResults) -> Plot | None:
 
 def _samples(res: SuiteResults, run_id: str) -> pd.DataFrame | None:
     path = res.samples_file(run_id)
-    return pd.read_parquet(path) if path.exists() else None
+    return read_samples(path) if path.exists() else None
 
 
 def _coverage_pair(res: SuiteResults) -> tuple[str, str, pd.Series, pd.Series] | None:
@@ -222,14 +223,23 @@ class DensityRegion:
         return dens < self.level(mass)
 
 
-def coverage(res: SuiteResults) -> Plot | None:
+def coverage(res: SuiteResults, warn=None) -> Plot | None:
     """Dataset states vs model-buffer states of the base rollout (mbpo) and of OCEAN, projected on the
-    first two principal components of the dataset states (standardised), one seed, one task."""
+    first two principal components of the dataset states (standardised), one seed, one task. None when no
+    pair has samples, or when a samples file of the pair is damaged: ``warn(line)`` and the report's
+    notes name it."""
     pair = _coverage_pair(res)
     if pair is None:
         return None
     task, algo, rb, ro = pair
-    sb, so = _samples(res, rb["run_id"]), _samples(res, ro["run_id"])
+    try:
+        sb, so = _samples(res, rb["run_id"]), _samples(res, ro["run_id"])
+    except DamagedRun as exc:
+        line = f"{exc}; the coverage figure is left out"
+        res.notes.append(line)
+        if warn is not None:
+            warn(line)
+        return None
     obs = [c for c in sb.columns if c.startswith("obs_")]
     data = sb.loc[sb["kind"] == "dataset", obs].to_numpy(float)
     mu, scale, comps, ratio = pca_fit(data)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ocean_bench import OceanBenchError, write_atomic
 from ocean_bench.config import RunSpec, population_key
-from ocean_bench.store import DamagedRun, read_manifest, read_run, run_path, write_manifest
+from ocean_bench.store import DamagedRun, read_manifest, read_run, read_samples, run_path, samples_path, write_manifest
 
 STATES = ("done", "running", "interrupted", "failed", "damaged", "missing")
 
@@ -43,7 +43,8 @@ def _pid_alive(pid: int) -> bool:
 
 
 def run_state(root: Path, spec: RunSpec) -> RunState:
-    """done: a readable Parquet with a final row and a manifest that says done; running: a live process
+    """done: a readable Parquet with a final row and a manifest that says done (with an error when its
+    state samples cannot be read: the run stands, the coverage figure leaves it out); running: a live process
     on this host (or another host) works on it; interrupted: its process on this host is gone (it will
     resume from its checkpoint); failed: it raised (the error's last line is kept); damaged: a file of
     it cannot be read, or says done without the other (the reason is kept; ``run suite`` moves the
@@ -65,6 +66,12 @@ def run_state(root: Path, spec: RunSpec) -> RunState:
             read_run(parquet)
         except DamagedRun as exc:
             return RunState(spec.run_id, "damaged", str(exc))
+        samples = samples_path(root, spec.suite, spec.run_id)
+        if samples.exists():  # the run's numbers are whole; only the coverage figure needs these
+            try:
+                read_samples(samples)
+            except DamagedRun as exc:
+                return RunState(spec.run_id, "done", f"{exc}; the report's coverage figure leaves it out")
         return RunState(spec.run_id, "done")
     if status == "failed":
         err = (man.get("error") or "").strip().splitlines()

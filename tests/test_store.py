@@ -157,6 +157,20 @@ def test_the_repositorys_results_folder_holds_only_run_files():
     assert len(read_baseline(repo / "baselines" / "ci.parquet"))
 
 
+def test_pandas_reads_the_repositorys_results_folder():
+    """README: ``pandas.read_parquet("results")`` works on a fresh clone. pyarrow reads every file under
+    the folder except those in a ``_``- or ``.``-prefixed file or folder (manifests, samples, models), so
+    those must all be Parquet run files (issue 32: results/README.md made the call fail)."""
+    import ocean_bench
+
+    results = Path(ocean_bench.__file__).resolve().parents[1] / "results"
+    seen = [p for p in results.rglob("*") if p.is_file()
+            and not any(part.startswith(("_", ".")) for part in p.relative_to(results).parts)]
+    assert seen and [p for p in seen if p.suffix != ".parquet"] == []
+    df = pd.read_parquet(results)
+    assert set(df["run_id"]) == {p.stem for p in seen} and df["final"].any()
+
+
 def _suite_file(tmp_path, seeds=2):
     p = tmp_path / "cc.toml"
     p.write_text(f'profile = "test"\nseeds = {seeds}\n[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\n'

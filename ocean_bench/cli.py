@@ -226,10 +226,12 @@ def run_suite(
         _print_matrix(s, specs, group_populations(specs, k))
         return
     states = {sp.run_id: run_state(results, sp) for sp in specs}
+    todo = [sp for sp in specs if states[sp.run_id].state != "done"]
     try:
-        check_data([sp for sp in specs if states[sp.run_id].state != "done"])
-        check_writable(results, s.name)
-        for sp in specs:
+        check_data(todo)
+        if todo:  # a store whose runs are all done is only read: it may be read-only
+            check_writable(results, s.name)
+        for sp in todo:
             if states[sp.run_id].state == "damaged":
                 dest = move_aside(results, sp.suite, sp.run_id)
                 _warn(f"{states[sp.run_id].error}: moved its files to {dest}; training {sp.run_id} again")
@@ -237,7 +239,6 @@ def run_suite(
         _fail(exc)
     except OSError as exc:
         _fail(OceanBenchError(f"cannot move a damaged run aside in {results} ({exc.strerror}: {exc.filename})"))
-    todo = [sp for sp in specs if states[sp.run_id].state != "done"]
     # a run that resumes or is trained again keeps its recorded grouping and thread count by default
     pops, regrouped = recorded_populations(results, group_populations(todo, k), explicit=k is not None)
     pop_threads, rethreaded = plan_threads(results, pops, threads, threads_per_worker(workers))
@@ -451,6 +452,10 @@ def status(
                       escape(errors[-1]) if errors else "")
     console.print(table)
     console.print(", ".join(f"{totals[st]} {st}" for st in STATES))
+    for states in cells.values():  # a done run with a file the report cannot use (its state samples)
+        for r in states:
+            if r.state == "done" and r.error:
+                _warn(r.error)
     for key, recs in records.items():
         if mixed := distinct(recs):
             _warn(f"cell {' '.join(k for k in key if k)}: its done runs ran under different records "
@@ -571,6 +576,10 @@ def report(
         console.print(escape(str(f)), highlight=False, soft_wrap=True)
 
 
+#: the largest ``bench --population`` (its networks are allocated at once)
+MAX_BENCH_POPULATION = 1024
+
+
 @app.command("bench")
 def bench(
     seconds: float = typer.Option(0.7, help="Measuring time per item, in 5 windows whose median counts."),
@@ -587,7 +596,7 @@ def bench(
 
     try:
         check_range("--seconds", seconds, "> 0")
-        check_range("--population", population, ">= 1")
+        check_range("--population", population, f"[1, {MAX_BENCH_POPULATION}]")
     except OceanBenchError as exc:
         _fail(exc)
     columns = [("cpu", 1), ("cpu", population)]

@@ -109,7 +109,7 @@ def data_list(
                 s = summarize()
             except OceanBenchError as exc:
                 problems.append(str(exc))
-                rows.append((source, "[red]unreadable[/]", "-", "-", "-", where))
+                rows.append((source, "[red]refused[/]", "-", "-", "-", where))
                 continue
             rows.append((source, "yes", f"{s.transitions:,}", f"{s.episodes:,}", _fmt_score(info, s), where))
         cached = _builtin_summaries(task)
@@ -269,7 +269,7 @@ def data_fetch(
     """Download a task's D4RL file (resumes an interrupted download), or a Minari dataset through Minari's
     own client (the `minari` extra)."""
     from ocean_bench.data.d4rl import d4rl_dir, d4rl_filename
-    from ocean_bench.data.fetch import BASE_URL, d4rl_url, fetch_d4rl, fetch_minari
+    from ocean_bench.data.fetch import BASE_URL, check_base_url, d4rl_url, fetch_d4rl, fetch_minari
     from ocean_bench.data.tasks import is_minari_id
 
     if is_minari_id(task):
@@ -282,6 +282,8 @@ def data_fetch(
         console.print(f"done: {path} (minari.download_dataset)", highlight=False, soft_wrap=True)
         return
     try:
+        if base_url is not None:
+            check_base_url(base_url, "--base-url")
         target = (dest or d4rl_dir()) / d4rl_filename(task)
         if target.exists():
             console.print(f"already present: {target}", highlight=False, soft_wrap=True)

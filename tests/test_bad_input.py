@@ -76,7 +76,8 @@ RUN_SINGLE = [
     (["--delta", "0"], ["rollout.delta must be > 0"]),
     (["--u-t", "-1"], ["rollout.u_T must be >= 0", "-1"]),
     (["--seed", "-1"], ["seed must be >= 0", "-1"]),
-    (["--n-explore", "0"], ["rollout.n must be >= 1", "0"]),
+    (["--n-explore", "0"], ["rollout.n must be in [1, 1000]", "0"]),
+    (["--n-explore", "1001"], ["rollout.n must be in [1, 1000]", "1001"]),
     (["--penalty-coef", "-1"], ["agent.penalty_coef must be >= 0", "-1"]),
     # class 6: devices
     (["--device", "foo"], ["unknown device 'foo'", "cpu, cuda"]),
@@ -108,7 +109,8 @@ SUITE_VALUES = [
     ('[defaults.dynamics]\nweight_decay = [-1.0, 0, 0, 0, 0]\n', ["dynamics.weight_decay must be >= 0"]),
     ('[defaults.agent]\nactor_lr = 0\n', ["agent.actor_lr must be > 0"]),
     ('[defaults.rollout]\ndelta = -0.1\n', ["rollout.delta must be > 0"]),
-    ('"rollout.n" = 0\n', ["rollout.n must be >= 1"]),
+    ('"rollout.n" = 0\n', ["rollout.n must be in [1, 1000]"]),
+    ('"rollout.n" = 1001\n', ["rollout.n must be in [1, 1000]", "1001"]),
     ('"data.seed" = -1\n', ["data.seed must be >= 0"]),
     # class 9: every value is checked when the suite expands, so --dry-run refuses it
     ('source = "nope"\n', ["unknown data source 'nope'", "builtin, d4rl"]),
@@ -142,8 +144,14 @@ CLI_NUMBERS = [
     (["regress", "{suite}", "--baseline", "{base}", "--abs-floor", "-5"], ["--abs-floor must be >= 0", "-5"]),
     (["bench", "--seconds", "0"], ["--seconds must be > 0"]),
     (["bench", "--seconds", "-1"], ["--seconds must be > 0"]),
-    (["data", "info", "hopper-random-v2", "--source", "builtin", "--size", "0"], ["data.size must be >= 1"]),
-    (["data", "generate", "hopper-random-v2", "--size", "0"], ["--size must be >= 1"]),
+    (["data", "info", "hopper-random-v2", "--source", "builtin", "--size", "0"],
+     ["data.size must be in [1, 10000000]"]),
+    (["data", "info", "hopper-random-v2", "--source", "builtin", "--size", "1000000000000"],
+     ["data.size must be in [1, 10000000]", "1000000000000"]),
+    (["data", "generate", "hopper-random-v2", "--size", "0"], ["--size must be in [1, 10000000]"]),
+    (["data", "generate", "hopper-random-v2", "--size", "1000000000000"], ["--size must be in [1, 10000000]"]),
+    (["bench", "--population", "1000000000000"], ["--population must be in [1, 1024]", "1000000000000"]),
+    (["bench", "--population", "0"], ["--population must be in [1, 1024]"]),
     (["data", "generate", "hopper-random-v2", "--seed", "-1"], ["--seed must be >= 0"]),
 ]
 
@@ -226,6 +234,7 @@ BAD_DATA = {
     "observations as strings": (lambda a: a.update(observations=a["observations"].astype("S8")),
                                 ["observations has dtype", "expected a float array"]),
     "int rewards": (lambda a: a.update(rewards=a["rewards"].astype(np.int64)), ["rewards has dtype int64"]),
+    "actions x1000": (lambda a: a.update(actions=a["actions"] * 1000), ["actions lie in", "bounds [-1, 1]"]),
 }
 
 
@@ -300,3 +309,93 @@ def test_population_must_be_an_integer_of_at_least_one(tmp_path, value):
     suite = _suite(tmp_path, MATRIX)
     _check(tmp_path, ["run", "suite", str(suite), "--population", value, "--results", str(tmp_path / "res")],
            ["--population", "integer >= 1", repr(value)])
+
+
+# --- issue 32: suite values of the wrong kind (a list or table where one value goes) -----------------
+SUITE_KINDS = [
+    ('profile = ["test", "smoke"]\nseeds = 1\n', ["profile", "['test', 'smoke']", "expected one string", "smoke"]),
+    ('profile = {name = "test"}\nseeds = 1\n', ["profile", "expected one string"]),
+    ('profile = "test"\ndescription = ["a", "b"]\nseeds = 1\n', ["description", "expected one string"]),
+    ('profile = "test"\nseeds = [true]\n', ["seeds", "[True]", "ints >= 0"]),
+    ('profile = "test"\nseeds = 1001\n', ["seeds", "1001", "[1, 1000]"]),
+    ('profile = "test"\nseeds = 1\n[paper_total_steps]\nmopo = true\n', ["paper_total_steps", "positive int"]),
+    ('profile = "test"\nseeds = 1\n[paper_total_steps]\nmopp = 5\n', ["paper_total_steps", "mopo, combo"]),
+]
+
+
+KIND_IDS = ["profile list", "profile table", "description list", "seeds bool", "seeds 1001", "steps bool",
+            "steps unknown algo"]
+
+
+@pytest.mark.parametrize("head,needles", SUITE_KINDS, ids=KIND_IDS)
+def test_suite_value_of_the_wrong_kind_is_one_line(tmp_path, head, needles):
+    suite = tmp_path / "kinds.toml"
+    suite.write_text(head + MATRIX)
+    for cmd in (["status", str(suite)], ["run", "suite", str(suite), "--dry-run"], ["run", "suite", str(suite)]):
+        _check(tmp_path, [*cmd, "--results", str(tmp_path / "res")], [str(suite), *needles])
+
+
+@pytest.mark.parametrize("seeds", ["1001", ",".join(map(str, range(1001)))], ids=["N", "list"])
+def test_cli_seeds_have_a_bound(tmp_path, seeds):
+    suite = _suite(tmp_path, MATRIX)
+    for cmd in (["status", str(suite)], ["run", "suite", str(suite), "--dry-run"]):
+        _check(tmp_path, [*cmd, "--seeds", seeds, "--results", str(tmp_path / "res")], ["--seeds", "1000"])
+
+
+# --- issue 32: a read-only store whose runs are all done is only read -------------------------------
+@pytest.fixture
+def read_only(monkeypatch):
+    """``make(root)``: no file can be created under ``root`` any more, root user included (chmod, plus the
+    immutable flag where the user is root; where neither holds, the store's writes are made to fail)."""
+    import subprocess
+
+    frozen: list[Path] = []
+    folders: list[Path] = []
+
+    def make(root: Path) -> None:
+        folders.extend([root, *(p for p in root.rglob("*") if p.is_dir())])
+        for d in folders:
+            d.chmod(0o555)
+        if os.geteuid() == 0:
+            for d in folders:
+                if subprocess.run(["chattr", "+i", str(d)], capture_output=True).returncode == 0:
+                    frozen.append(d)
+        try:
+            (root / ".probe").write_bytes(b"")
+        except OSError:
+            return
+        (root / ".probe").unlink()
+
+        def refuse(path, write):
+            raise PermissionError(13, "Permission denied", str(path))
+
+        monkeypatch.setattr("ocean_bench.store.write_atomic", refuse)
+
+    yield make
+    for d in frozen:
+        subprocess.run(["chattr", "-i", str(d)], capture_output=True)
+    for d in folders:
+        d.chmod(0o755)
+
+
+def test_run_suite_on_a_read_only_store_whose_runs_are_all_done(tmp_path, read_only):
+    from ocean_bench.store import write_manifest, write_run
+    from ocean_bench.suites import load_suite
+
+    res = tmp_path / "res"
+    suite = _suite(tmp_path, MATRIX, seeds="2")
+    for sp in load_suite(str(suite)).specs:
+        rid = write_synthetic_run(tmp_path / "src", "bad", "hopper-random-v2", "mopo", "mbpo", sp.seed, [1.0, 2.0],
+                                  profile="test")
+        df = pd.read_parquet(tmp_path / "src" / "bad" / "runs" / f"{rid}.parquet")
+        write_run(res, "bad", sp.run_id, df.assign(run_id=sp.run_id, config_hash=sp.config_hash))
+        write_manifest(res, "bad", sp.run_id, {"status": "done"})
+    before = _snapshot(res)
+    read_only(res)
+    out = runner.invoke(app, ["run", "suite", str(suite), "--results", str(res)])
+    assert out.exit_code == 0, out.output
+    assert "2 runs, 2 already done, 0 to run" in out.output and "error" not in out.output
+    assert _snapshot(res) == before
+    # a run still to train is refused before any work: its result could not be written
+    _check(tmp_path, ["run", "suite", str(suite), "--seeds", "3", "--results", str(res)], ["cannot write", str(res)])
+    assert _snapshot(res) == before

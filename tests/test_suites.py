@@ -173,6 +173,23 @@ def test_auto_source_is_resolved_into_the_run_id(tmp_path, monkeypatch, capsys):
     assert hopper.isdisjoint({sp.run_id for sp in again})
 
 
+def test_bench_prints_the_rates_it_measured_and_keeps_them(tmp_path, monkeypatch):
+    """The fast companion of the measuring test below: the table and the kept file, at fixed rates."""
+    from ocean_bench import estimate
+
+    monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path))
+    monkeypatch.setattr(estimate, "measured_rates", lambda device, seconds, population: _fake_rates(10.0 * population))
+    monkeypatch.setattr(estimate, "load_per_core", lambda: 0.9)
+    res = CliRunner().invoke(app, ["bench", "--population", "4"])
+    assert res.exit_code == 0, res.output
+    out = " ".join(res.output.split())
+    assert "SAC update" in out and "160" in out  # P = 4: 40 updates/s of 4 seeds = 160 seed-steps/s
+    assert "load 0.90 per core" in out and "the load was high" in out
+    assert estimate.kept_rates("cpu", 4)["rates"] == _fake_rates(40.0)
+    assert estimate.kept_rates("cpu", 1)["load_per_core"] == 0.9
+
+
+@pytest.mark.slow
 def test_bench_prints_the_throughput_table_and_keeps_its_rates(tmp_path, monkeypatch):
     from ocean_bench.estimate import _model_rates, kept_rates, measured_rates
 

@@ -138,7 +138,7 @@ def fetch_minari(dataset_id: str, dest_root: Path | None = None) -> Path:
     ``dest_root`` (default :func:`~ocean_bench.data.tasks.minari_root`); return its ``data/`` folder. An
     existing dataset is left alone. Offline or without the ``minari`` package: one line that says how to
     get the dataset elsewhere and where to put it."""
-    from ocean_bench.data.minari import read_metadata
+    from ocean_bench.data.minari import minari_root_set, read_metadata
     from ocean_bench.data.tasks import get_task, minari_root
 
     get_task(dataset_id)  # a supported id (published, or already local)
@@ -153,17 +153,11 @@ def fetch_minari(dataset_id: str, dest_root: Path | None = None) -> Path:
     except ImportError:
         raise OceanBenchError(f"fetching {dataset_id} needs the minari package (pip install 'ocean-bench[minari]'); "
                               f"or {elsewhere}") from None
-    old = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = str(root)  # minari downloads under its root, read from here
     try:
-        minari.download_dataset(dataset_id)
+        with minari_root_set(root):  # minari downloads under its root, read from here
+            minari.download_dataset(dataset_id)
     except Exception as exc:  # requests, huggingface_hub, OSError, ValueError: all mean "not downloaded"
         raise OceanBenchError(f"cannot download {dataset_id} ({type(exc).__name__}: {one_line(exc)[:200]}); "
                               f"no network? {elsewhere[0].upper()}{elsewhere[1:]}") from None
-    finally:
-        if old is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = old
     read_metadata(data_dir)
     return data_dir

@@ -32,6 +32,8 @@ ended there inside an episode, and the export keeps them exactly).
 
 from __future__ import annotations
 
+import contextlib
+import os
 import re
 from pathlib import Path
 
@@ -56,6 +58,21 @@ MAIN_FILE = "main_data.hdf5"
 METADATA_FILE = "metadata.json"
 EPISODE_KEYS = ("observations", "actions", "rewards", "terminations", "truncations")
 _EPISODE_RE = re.compile(r"^episode_(\d+)$")
+
+
+@contextlib.contextmanager
+def minari_root_set(root: Path):
+    """While the block runs, ``$MINARI_DATASETS_PATH`` is ``root`` (Minari's client downloads and writes
+    under it); restored afterwards."""
+    old = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old
 
 
 def minari_id(task: str) -> str:

@@ -21,7 +21,6 @@ runs on the export, see :func:`ocean_bench.data.tasks.task_hparams`).
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import warnings
 from pathlib import Path
@@ -30,7 +29,7 @@ import numpy as np
 
 from ocean_bench import OceanBenchError, __version__
 from ocean_bench.data.dataset import Dataset
-from ocean_bench.data.minari import METADATA_FILE, read_minari
+from ocean_bench.data.minari import METADATA_FILE, minari_root_set, read_minari
 from ocean_bench.data.tasks import get_task, is_minari_id
 
 #: Minari's code field: what wrote the data
@@ -99,10 +98,8 @@ def export_minari(ds: Dataset, dataset_id: str, root: Path, env_id: str, env_kwa
     act_space = gym.spaces.Box(-1.0, 1.0, (ds.actions.shape[1],), ds.actions.dtype)
     description = (f"{ds.task} ({ds.source} data of ocean-bench {__version__}), fingerprint {ds.fingerprint}, "
                    f"{len(ds):,} transitions in {len(buffers):,} episodes. Reference scores: {reference_note}.")
-    old = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = str(root)  # minari writes under its root, read from here
     try:
-        with warnings.catch_warnings():
+        with minari_root_set(root), warnings.catch_warnings():  # minari writes under its root
             warnings.simplefilter("ignore")
             minari.create_dataset_from_buffers(
                 dataset_id=dataset_id, buffer=buffers, env=spec, eval_env=spec,
@@ -114,11 +111,6 @@ def export_minari(ds: Dataset, dataset_id: str, root: Path, env_id: str, env_kwa
         shutil.rmtree(target, ignore_errors=True)
         raise OceanBenchError(f"cannot write Minari dataset {dataset_id} under {root}: "
                               f"{' '.join(str(exc).split())}") from None
-    finally:
-        if old is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = old
     data_dir = target / "data"
     meta_path = data_dir / METADATA_FILE
     meta = json.loads(meta_path.read_text())

@@ -1,4 +1,5 @@
-"""nox sessions: tests, lint, bench, bench_compare. ``nox -s tests`` runs what CI runs.
+"""nox sessions: tests, slow, lint, bench, bench_compare. ``nox -s tests`` runs what CI runs (the default
+``pytest`` run); ``nox -s slow`` the slow group.
 
 Throughput baselines (pytest-benchmark JSON) live in benchmarks/baselines/<machine>/, one folder per
 machine kind (pytest-benchmark names it, e.g. Linux-CPython-3.11-64bit). ``nox -s bench -- --save``
@@ -22,6 +23,14 @@ def _install(session: nox.Session) -> None:
 def tests(session: nox.Session) -> None:
     _install(session)
     session.run("pytest", *session.posargs)
+
+
+@nox.session
+def slow(session: nox.Session) -> None:
+    """The slow group (tests marked ``slow``, left out of ``pytest``'s default run): run it before a change
+    to the agents, rollouts, schedule or store lands."""
+    _install(session)
+    session.run("pytest", "-m", "slow", *session.posargs)
 
 
 @nox.session

@@ -36,7 +36,6 @@ def tiny_spec(strategy="mbpo", seed=0, task="hopper-random-v2") -> RunSpec:
         final_eval_episodes=2)
 
 
-@pytest.mark.slow
 def test_run_writes_parquet_and_manifest(tmp_path):
     spec = tiny_spec()
     df = run(spec, tmp_path)
@@ -74,7 +73,6 @@ def test_d4rl_walker2d_run_is_evaluated_on_the_model_that_made_the_data(tmp_path
     assert read_manifest(tmp_path / "results", "test", spec.run_id)["eval_env"]["id"] == "Walker2d-v4"
 
 
-@pytest.mark.slow
 def test_same_seed_same_numbers(tmp_path):
     a = run(tiny_spec(seed=1), tmp_path / "a")
     b = run(tiny_spec(seed=1), tmp_path / "b")  # second run loads the cached model
@@ -109,7 +107,6 @@ def test_cli_bad_input_is_one_line_exit_2(args, needle, tmp_path):
     assert len(lines) == 1 and needle in lines[0] and lines[0].startswith("error:")
 
 
-@pytest.mark.slow
 def test_cli_run_single(tmp_path):
     res = runner.invoke(app, ["run", "single", "--task", "hopper-random-v2", "--profile", "smoke", "--steps", "100",
                               "--results", str(tmp_path)])
@@ -143,8 +140,7 @@ def assert_resumes_identically(spec: RunSpec, tmp_path, kill_at: int = 250, resu
     assert not (tmp_path / "cut" / spec.suite / "_checkpoints" / f"{spec.run_id}.pt").exists()
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("strategy", ["mbpo", "ocean"])
+@pytest.mark.parametrize("strategy", ["mbpo", pytest.param("ocean", marks=pytest.mark.slow)])
 def test_interrupted_run_resumes_to_identical_numbers(tmp_path, strategy):
     assert_resumes_identically(RunSpec(**{**tiny_spec(strategy).__dict__, "total_steps": 300}), tmp_path)
 
@@ -165,7 +161,6 @@ def test_nan_divergence_is_a_clear_failure_and_keeps_other_results(tmp_path, mon
     assert pd.read_parquet(tmp_path)["run_id"].unique().tolist() == [ok["run_id"].iloc[0]]
 
 
-@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:.*NaN value")
 def test_divergence_is_caught_within_100_steps_not_at_the_next_evaluation(tmp_path, monkeypatch):
     from ocean_bench.agents.mopo import MOPO

@@ -395,8 +395,8 @@ def no_model(monkeypatch):
     monkeypatch.setattr(train, "make_rollout", refuse)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("algo", ["cql", "td3bc", "iql"])
+@pytest.mark.parametrize("algo", [pytest.param("cql", marks=pytest.mark.slow), "td3bc",
+                                  pytest.param("iql", marks=pytest.mark.slow)])
 def test_model_free_run_is_deterministic_and_resumes_identically(tmp_path, no_model, algo):
     import pandas as pd
     from test_end_to_end import assert_resumes_identically

@@ -11,13 +11,12 @@ from ocean_bench.config import RunSpec
 from ocean_bench.store import read_manifest
 from ocean_bench.train import run, run_population
 
-pytestmark = pytest.mark.slow
-
 
 def _rows(df: pd.DataFrame) -> pd.DataFrame:
     return df.drop(columns=["wall_time_s"]).reset_index(drop=True)
 
 
+@pytest.mark.slow
 def test_a_seed_trained_in_a_population_equals_the_seed_trained_alone(tmp_path):
     """Seed 3 of a MOPO+OCEAN population of seeds 0..7 (one batched agent, one shared model, one
     batched evaluation) has exactly the rows of seed 3 trained alone: its own random streams, its own
@@ -44,6 +43,7 @@ def _stop_at(step):
     return progress
 
 
+@pytest.mark.slow
 def test_an_interrupted_population_resumes_every_seed_to_identical_numbers(tmp_path):
     """Stopped at step 250 (checkpoints at 200), the population reruns from step 200 with every seed's
     rows equal to an uninterrupted population's; a seed's checkpoint is its own, so the seed can also
@@ -66,6 +66,7 @@ def test_an_interrupted_population_resumes_every_seed_to_identical_numbers(tmp_p
         assert not (tmp_path / "cut" / s.suite / "_checkpoints" / f"{s.run_id}.pt").exists()
 
 
+@pytest.mark.slow
 def test_a_damaged_checkpoint_restarts_only_its_own_seed(tmp_path, capsys):
     """Stopped at step 150 (checkpoints at 100), then seed 1's checkpoint cut short: seeds 0 and 2 resume
     from step 100, seed 1 trains again from step 0, and every seed's rows equal an uninterrupted
@@ -85,6 +86,7 @@ def test_a_damaged_checkpoint_restarts_only_its_own_seed(tmp_path, capsys):
         pd.testing.assert_frame_equal(_rows(resumed[s.run_id]), _rows(full[s.run_id]))
 
 
+@pytest.mark.slow
 def test_a_diverging_seed_fails_alone_and_its_companions_finish_unchanged(tmp_path, monkeypatch):
     """Seed 1's model rewards turn NaN: seed 1 fails with the divergence, seeds 0 and 2 finish with the
     numbers they have without it (a seed's failure does not touch its companions' computations)."""

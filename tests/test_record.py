@@ -160,7 +160,6 @@ def test_a_damaged_run_retrained_by_run_suite_keeps_its_threads_and_numbers(trai
     assert man["record"]["torch_threads"] == 2 and man["previous_record"]["torch_threads"] == 1
 
 
-@pytest.mark.slow
 def test_status_flags_a_cell_whose_runs_ran_under_different_thread_counts(trained, tmp_path):
     import shutil
 

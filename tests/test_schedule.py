@@ -309,7 +309,6 @@ def test_a_failing_population_fails_its_members_that_are_not_done(tmp_path, monk
         (fourth.run_id, "failed", "its population ended but the run is missing")]
 
 
-@pytest.mark.slow
 def test_a_population_of_two_writes_what_runs_alone_write(tmp_path):
     """--population 2 over seeds 0-2 of one cell: populations {0, 1} and {2}; every seed's Parquet file,
     samples and manifest equal those of --population 1, under the same run ids (seeds do not depend on

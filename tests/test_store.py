@@ -75,8 +75,8 @@ def _files(res, spec):
     return {"manifest": manifest_path(res, spec.suite, spec.run_id), "parquet": run_path(res, spec.suite, spec.run_id)}
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("damage", list(DAMAGES))
+@pytest.mark.parametrize("damage", [d if d == "parquet cut in half" else pytest.param(d, marks=pytest.mark.slow)
+                                    for d in DAMAGES])
 def test_damaged_run_is_shown_moved_aside_and_trained_once_more(trained, tmp_path, damage):
     suite, res0, (hit, intact) = trained
     res = tmp_path / "res"
@@ -109,8 +109,8 @@ def test_damaged_run_is_shown_moved_aside_and_trained_once_more(trained, tmp_pat
     assert again.exit_code == 0 and "2 already done, 0 to run" in again.output
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("damage", [d for d in DAMAGES if DAMAGES[d][0] == "parquet" and "deleted" not in d])
+@pytest.mark.parametrize("damage", [d if d == "parquet cut in half" else pytest.param(d, marks=pytest.mark.slow)
+                                    for d in DAMAGES if DAMAGES[d][0] == "parquet" and "deleted" not in d])
 def test_report_and_regress_leave_a_damaged_run_out_with_one_warning(trained, tmp_path, damage):
     suite, res0, (hit, intact) = trained
     res = tmp_path / "res"
@@ -231,7 +231,6 @@ def test_a_run_held_by_a_live_process_is_skipped_and_a_dead_holders_lock_is_take
     read_run(run_path(res, spec.suite, spec.run_id))
 
 
-@pytest.mark.slow
 def test_a_failed_final_write_is_recorded_in_the_manifest(tmp_path, monkeypatch):
     """The folders are writable when the run starts (checked), but the final Parquet write fails: the
     run is not reported done, and its manifest says failed with the reason (not 'running' forever)."""

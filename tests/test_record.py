@@ -7,6 +7,7 @@ import textwrap
 import pandas as pd
 import pytest
 import torch
+from report_fixtures import write_synthetic_run
 from typer.testing import CliRunner
 
 import ocean_bench.schedule.local as local
@@ -17,7 +18,6 @@ from ocean_bench.report.results import load_results
 from ocean_bench.schedule import plan_threads, recorded_populations
 from ocean_bench.store import manifest_path, move_aside, previous_manifest, read_manifest, run_path, write_manifest
 from ocean_bench.suites import load_suite
-from tests.report_fixtures import write_synthetic_run
 
 runner = CliRunner()
 

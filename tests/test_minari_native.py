@@ -132,7 +132,6 @@ def test_data_info_warns_of_a_bad_env_spec(home):
     assert res.exit_code == 0 and DID in res.output and "does not parse" in res.output
 
 
-@pytest.mark.slow
 def test_collected_dataset_in_list_info_run_and_report(recorded, monkeypatch, tmp_path):
     """The issue's "Done when": list, info, a run normalized with the metadata's refs, the report's label."""
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(recorded))

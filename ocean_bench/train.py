@@ -412,6 +412,7 @@ def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path], states: list[
     resumed_from = first_step - 1
 
     envs = EnvPool(eval_env)
+    record = compute_record(dev)  # this process's: every row it evaluates carries it
     t_setup = time.perf_counter() - t0
     for step in range(first_step, spec.total_steps + 1):
         if not model_free and (step - 1) % settings["rollout_freq"] == 0:
@@ -443,7 +444,7 @@ def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path], states: list[
         tail = in_tail(spec, step)
         if step % spec.eval_every == 0 or final or tail:
             _evaluate(specs, pop, agent, task, ds, eval_env, envs, step, final, tail, dyn_record, settings,
-                      timing, elapsed_before + time.perf_counter() - t0)
+                      timing, elapsed_before + time.perf_counter() - t0, record)
             pop.reset()
             if ckpt_paths and not final and step % ckpt_every == 0:
                 _save_checkpoints(ckpt_paths, step, pop.rows, elapsed_before + time.perf_counter() - t0, agent,
@@ -468,8 +469,9 @@ def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path], states: list[
 
 
 def _evaluate(specs, pop: _Population, agent, task, ds, eval_env, envs, step: int, final: bool, tail: bool,
-              dyn_record, settings, timing: dict, elapsed: float) -> None:
-    """Evaluate every seed's deterministic policy at once and append each seed's row."""
+              dyn_record, settings, timing: dict, elapsed: float, record: dict) -> None:
+    """Evaluate every seed's deterministic policy at once and append each seed's row (``record``: the
+    compute record its columns carry)."""
     spec = specs[0]
     te = time.perf_counter()
     episodes = spec.final_eval_episodes if final else spec.eval_episodes
@@ -487,7 +489,8 @@ def _evaluate(specs, pop: _Population, agent, task, ds, eval_env, envs, step: in
         if bad or not math.isfinite(ev["return_mean"]):
             pop.failed[p] = f"run {s.run_id} diverged at step {step}: non-finite {', '.join(bad) or 'return'}"
             continue
-        row = _row(s, ds, eval_env, step, final, episodes, ev, lp, rolls[p], dyn_record, elapsed, settings, task)
+        row = _row(s, ds, eval_env, step, final, episodes, ev, lp, rolls[p], dyn_record, elapsed, settings, task,
+                   record)
         # Tables 3-4's statistic: tail evaluations of eval_episodes each; the final one's first
         # eval_episodes episodes (episode i is seeded seed + i, so they are a normal evaluation)
         tail_score = float(np.mean(ev["normalized_episodes"][:spec.eval_episodes]))
@@ -525,8 +528,8 @@ def state_samples(real: ReplayBuffer, fake: ReplayBuffer, rng: SeedGenerators,
 
 
 def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, dyn_record, wall, settings,
-         task) -> dict:
-    r, record = spec.rollout, compute_record(spec.device)
+         task, record) -> dict:
+    r = spec.rollout
     return {
         "run_id": spec.run_id, "suite": spec.suite, "task": spec.data.task, "algo": spec.agent.algo,
         "rollout": spec.rollout_name, "n": r.n, "delta": str(r.delta), "u_T": str(r.u_T), "selection": r.selection,

@@ -2,12 +2,12 @@
 dynamics models; a resumed or retrained run keeps its recorded thread count and grouping unless told
 otherwise; status and report flag cells whose runs differ in it."""
 
-import textwrap
 
 import pandas as pd
 import pytest
 import torch
 from report_fixtures import write_synthetic_run
+from suite_fixtures import train_mopo_suite
 from typer.testing import CliRunner
 
 import ocean_bench.schedule.local as local
@@ -17,7 +17,6 @@ from ocean_bench.record import COLUMNS, DEPENDS_ON, compute_record, differences,
 from ocean_bench.report.results import load_results
 from ocean_bench.schedule import plan_threads, recorded_populations
 from ocean_bench.store import manifest_path, move_aside, previous_manifest, read_manifest, run_path, write_manifest
-from ocean_bench.suites import load_suite
 
 runner = CliRunner()
 
@@ -108,20 +107,8 @@ def test_report_notes_a_cell_whose_runs_ran_under_different_records(tmp_path):
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """One test-profile MOPO run trained at one torch thread: (suite file, results root, spec)."""
-    d = tmp_path_factory.mktemp("record")
-    suite = d / "rec.toml"
-    suite.write_text(textwrap.dedent("""
-        profile = "test"
-        seeds = 1
-        [[matrix]]
-        task = "hopper-random-v2"
-        algo = "mopo"
-        rollout = "mbpo"
-    """))
-    res = d / "res"
-    out = runner.invoke(app, ["run", "suite", str(suite), "--results", str(res), "--threads", "1"])
-    assert out.exit_code == 0, out.output
-    return suite, res, load_suite(str(suite)).specs[0]
+    suite, res, (spec,) = train_mopo_suite(tmp_path_factory.mktemp("record"), "rec", seeds=1)
+    return suite, res, spec
 
 
 def test_manifest_rows_and_dynamics_model_carry_the_record(trained):

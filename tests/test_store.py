@@ -7,11 +7,11 @@ import shutil
 import socket
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import pandas as pd
 import pytest
+from suite_fixtures import train_mopo_suite
 from typer.testing import CliRunner
 
 from ocean_bench.cli import app
@@ -55,20 +55,7 @@ DAMAGES = {
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """A suite of two test-profile runs, trained once: (suite file, results root, specs)."""
-    d = tmp_path_factory.mktemp("store")
-    suite = d / "st.toml"
-    suite.write_text(textwrap.dedent("""
-        profile = "test"
-        seeds = 2
-        [[matrix]]
-        task = "hopper-random-v2"
-        algo = "mopo"
-        rollout = "mbpo"
-    """))
-    res = d / "res"
-    out = runner.invoke(app, ["run", "suite", str(suite), "--results", str(res), "--threads", "1"])
-    assert out.exit_code == 0, out.output
-    return suite, res, load_suite(str(suite)).specs
+    return train_mopo_suite(tmp_path_factory.mktemp("store"), "st", seeds=2)
 
 
 def _files(res, spec):

@@ -31,6 +31,10 @@ console = Console()
 err_console = Console(stderr=True)
 
 
+NUMERICS_HELP = ("Numeric path: default (the libraries pick by CPU) | portable (MKL, ATen and oneDNN pinned to "
+                 "AVX2 and one torch thread unless asked: the same numbers on every x86-64 CPU with AVX2).")
+
+
 def _fail(exc: Exception) -> None:
     """One line on stderr (the text printed as it is, never read as markup), exit code 2."""
     err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
@@ -80,8 +84,15 @@ def run_single(
     penalty_coef: float = typer.Option(None, help="Override the per-task MOPO penalty coefficient."),
     results: Path = typer.Option(Path("results"), help="Results root."),
     device: str = typer.Option("cpu"),
+    numerics: str = typer.Option("default", help=NUMERICS_HELP),
 ) -> None:
     """Train one run and write results/<suite>/runs/<run_id>.parquet."""
+    from ocean_bench import numerics as num
+
+    try:
+        num.apply(numerics)  # before torch loads
+    except OceanBenchError as exc:
+        _fail(exc)
     from ocean_bench.config import AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec, override
     from ocean_bench.data.tasks import is_minari_id
     from ocean_bench.profiles import apply_profile
@@ -101,7 +112,7 @@ def run_single(
                                   u_T=_number_or(u_t, "mean", "u-t"), selection=selection, estimator=estimator,
                                   lam=lam, model_precision=model_precision, noise_centre=noise_centre,
                                   uncertainty_scope=uncertainty_scope),
-            seed=seed, device=device)
+            seed=seed, device=device, numerics=numerics)
         spec = override(apply_profile(spec, profile), total_steps=steps)
         (spec,) = resolve_sources([spec])
         check_data([spec])
@@ -111,6 +122,10 @@ def run_single(
     console.print(f"[bold]{spec.run_id}[/]  " + escape(f"task={task} algo={algo} rollout={spec.rollout_name} "
                                                           f"profile={profile}"))
     console.print(escape(settings_line(spec)), highlight=False, soft_wrap=True)
+    if numerics == "portable":
+        import torch
+
+        torch.set_num_threads(num.PORTABLE_THREADS)
     columns = [TextColumn("{task.description:<9}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TimeRemainingColumn()]
     with Progress(*columns, console=console, disable=not sys.stdout.isatty()) as bar:
@@ -199,6 +214,8 @@ def run_suite(
     results: Path = typer.Option(Path("results"), help="Results root (shared by all nodes for --backend ray)."),
     device: str = typer.Option(None, help="cpu | cuda | cuda:N for every run (not part of run ids); default: "
                                           "the suite's (cpu)."),
+    numerics: str = typer.Option(None, help=NUMERICS_HELP + " Not part of run ids; default: the suite's "
+                                 "(defaults.numerics), else default."),
 ) -> None:
     """Run every run of a suite that is not done yet (finished runs are skipped, interrupted ones resume,
     damaged ones are moved to <results>/<suite>/_damaged/ and trained again), the seeds of each cell
@@ -218,6 +235,7 @@ def run_suite(
         k = _population_size(population)
         if device is not None:
             specs = [dataclasses.replace(sp, device=device) for sp in specs]
+        specs = _with_numerics(specs, numerics)
     except OceanBenchError as exc:
         _fail(exc)
     if not specs:
@@ -244,7 +262,9 @@ def run_suite(
     pop_threads, rethreaded = plan_threads(results, pops, threads, threads_per_worker(workers))
     for line in regrouped + rethreaded:
         _warn(line)
-    console.print(f"suite [bold]{escape(s.name)}[/] ({s.profile} profile): {len(specs)} runs, "
+    paths = sorted({sp.numerics for sp in specs})
+    console.print(f"suite [bold]{escape(s.name)}[/] ({s.profile} profile, {'/'.join(paths)} numerics): "
+                  f"{len(specs)} runs, "
                   f"{len(specs) - len(todo)} already done, {len(todo)} to run on {backend}"
                   + (f" in {_populations_line(pops)}" if todo else ""))
     if not todo:
@@ -257,6 +277,19 @@ def run_suite(
                          + (f"; see `ocean-bench status {suite}`" if failed else "")))
     if failed:
         raise typer.Exit(1)
+
+
+def _with_numerics(specs: list, numerics: str | None) -> list:
+    """``specs`` on the numeric path ``--numerics`` names (None: each spec's own); a one-line refusal
+    when one is portable and this CPU cannot run that path."""
+    from ocean_bench.numerics import check_cpu, check_name
+
+    if numerics is not None:
+        check_name(numerics)
+        specs = [dataclasses.replace(sp, numerics=numerics) for sp in specs]
+    if any(sp.numerics == "portable" for sp in specs):
+        check_cpu()
+    return specs
 
 
 def _population_size(value: str | None) -> int | None:
@@ -527,7 +560,11 @@ def regress(
                                                        junit.write_text(rg.junit_xml(verdicts, s.name))))
         except OceanBenchError as exc:
             _fail(exc)
-    table = Table(title=escape(f"regress {s.name} vs {baseline} (tolerance: max({abs_floor}, Welch {1 - alpha:.0%}))"))
+    modes = {v.mode for v in verdicts}
+    rule = {"exact": "exact: every cell's runs under the baseline's record, so the numbers must be equal",
+            "statistical": f"max({abs_floor}, Welch {1 - alpha:.0%}): runs under another record than the baseline's"}
+    table = Table(title=escape(f"regress {s.name} vs {baseline} (tolerance: "
+                               + "; ".join(rule[m] for m in sorted(modes)) + ")"))
     # the explored fraction (baseline -> current) only where a cell's rollouts explore
     explored = any(v.explored_baseline > 0 or v.explored_current > 0 for v in verdicts)
     for col in ("cell", "seeds", "baseline", "current", "delta", "tolerance", *(["explored"] * explored), "verdict"):
@@ -536,11 +573,14 @@ def regress(
     for v in verdicts:
         frac = "" if math.isnan(v.explored_baseline) else f"{v.explored_baseline:.2f}>{v.explored_current:.2f}"
         table.add_row(escape(v.label()), f"{v.n_current}/{v.n_baseline}", f"{v.baseline_mean:.2f}",
-                      f"{v.current_mean:.2f}", f"{v.delta:+.2f}", f"{v.tolerance:.2f}", *([frac] * explored),
+                      f"{v.current_mean:.2f}", f"{v.delta:+.2f}",
+                      "exact" if v.mode == "exact" else f"{v.tolerance:.2f}", *([frac] * explored),
                       f"[{colour.get(v.verdict, 'red')}]{v.verdict}[/]")
     console.print(table)
     bad = [v for v in verdicts if not v.ok]
-    console.print(f"{len(verdicts) - len(bad)} of {len(verdicts)} cells within tolerance")
+    exact = sum(v.mode == "exact" for v in verdicts)
+    console.print(f"{len(verdicts) - len(bad)} of {len(verdicts)} cells within tolerance ({exact} judged exactly, "
+                  f"{len(verdicts) - exact} by the statistical tolerance)")
     if damaged:
         _fail(OceanBenchError(f"{len(damaged)} run file(s) of suite {s.name} could not be read (named above); "
                               f"no verdict on them: rerun `ocean-bench run suite {suite}` to retrain them"))

@@ -420,7 +420,7 @@ class RolloutConfig:
 
 
 #: RunSpec fields that do not change results and so stay out of the config hash
-NOT_HASHED = ("suite", "device", "checkpoint_every")
+NOT_HASHED = ("suite", "device", "checkpoint_every", "numerics")
 
 
 @dataclass(frozen=True)
@@ -446,10 +446,16 @@ class RunSpec:
     #: save a resumable checkpoint every this many steps (None: at every evaluation)
     checkpoint_every: int | None = None
     device: str = "cpu"
+    #: the numeric path (:mod:`ocean_bench.numerics`): default | portable; recorded, not hashed (like the
+    #: device and the thread count, it is part of the compute record)
+    numerics: str = "default"
 
     def __post_init__(self) -> None:
+        from ocean_bench.numerics import check_name
+
         check_ranges(None, self)
         check_device(self.device)
+        check_name(self.numerics)
         if self.agent.algo not in ALGOS:
             raise OceanBenchError(f"unknown algo {self.agent.algo!r}; valid: {', '.join(ALGOS)}")
         if self.agent.algo in MODEL_FREE and (bad := model_options(self)):
@@ -467,7 +473,8 @@ class RunSpec:
 
     @property
     def config_hash(self) -> str:
-        """Hash of what changes results (not the suite name, the device nor the checkpoint interval)."""
+        """Hash of what changes results (not the suite name, the device, the numeric path nor the checkpoint
+        interval)."""
         d = self.to_dict()
         for key in NOT_HASHED:
             d.pop(key)

@@ -12,6 +12,13 @@ d > tol: improved (the baseline needs an update). A seed whose config hash diffe
 baseline's makes the cell "config changed" (not a score verdict); a cell with no current final
 score is "missing". Everything but ok fails the check.
 
+When a seed's baseline run and current run carry the same compute record (:mod:`ocean_bench.record`:
+numeric path, thread count, library versions, device, and the CPU model unless both are on the portable
+path), the same config and seed must give the same numbers: the cell is judged exactly instead. Every
+seed's score and explored fraction must equal the baseline's to ``EXACT_TOL``, else the cell is "numbers
+differ under the same record". A cell with any seed under another record (or a baseline written before
+records were stored) is judged by the statistical rule above, and says so (``mode``).
+
 Scores at CI scale are noisy (a few seeds of a short run), so a break in OCEAN's mechanism can hide
 inside a score tolerance. The check therefore also compares each cell's fraction of stored model
 transitions that are exploration transitions (``rollout_frac_explored`` of the final row), a
@@ -31,6 +38,7 @@ import pandas as pd
 from scipy import stats
 
 from ocean_bench import OceanBenchError, write_atomic
+from ocean_bench.record import COLUMNS, KEYS, same_numbers_expected
 
 CELL = ["task", "algo", "rollout", "n", "delta", "u_T", "selection", "estimator", "lam", "profile"]
 BASELINE_COLUMNS = [*CELL, "seed", "config_hash", "run_id", "score", "frac_explored"]
@@ -38,6 +46,11 @@ DEFAULT_FLOOR = 2.0
 #: smallest tolerance on the mean fraction of explored transitions of a cell
 EXPLORED_FLOOR = 0.05
 DEFAULT_ALPHA = 0.05
+#: how far two numbers computed under the same record may differ: only what the Parquet round trip of a
+#: float64 could change (nothing), with room for the mean taken over the seeds
+EXACT_TOL = 1e-9
+#: the record's columns a baseline keeps beside BASELINE_COLUMNS (when its runs carried them)
+RECORD_COLUMNS = [COLUMNS[k] for k in KEYS]
 
 
 def final_scores(results: pd.DataFrame) -> pd.DataFrame:
@@ -49,6 +62,9 @@ def final_scores(results: pd.DataFrame) -> pd.DataFrame:
     out["score"] = final["normalized_score_mean"].astype(float)
     out["frac_explored"] = (final["rollout_frac_explored"].astype(float) if "rollout_frac_explored" in final
                             else float("nan"))
+    for col in RECORD_COLUMNS:
+        if col in final:
+            out[col] = final[col]
     return out.sort_values([*CELL, "seed"]).reset_index(drop=True)
 
 
@@ -66,7 +82,26 @@ def baseline_cells(baseline: pd.DataFrame, cells: set[tuple]) -> pd.DataFrame:
 
 
 def write_baseline(scores: pd.DataFrame, path: Path) -> None:
-    write_atomic(path, lambda tmp: scores[BASELINE_COLUMNS].to_parquet(tmp, index=False))
+    """The scores and, where the runs carried it, their compute record (what exact judging compares)."""
+    cols = BASELINE_COLUMNS + [c for c in RECORD_COLUMNS if c in scores]
+    write_atomic(path, lambda tmp: scores[cols].to_parquet(tmp, index=False))
+
+
+def row_record(row: pd.Series, suffix: str = "") -> dict:
+    """The compute record of one scores row (``suffix``: ``_b`` / ``_c`` of a merged row); keys whose column
+    is absent or empty are left out."""
+    out = {}
+    for k in KEYS:
+        v = row.get(COLUMNS[k] + suffix)
+        if v is not None and not (isinstance(v, float) and math.isnan(v)):
+            out[k] = v
+    return out
+
+
+def _equal(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal to EXACT_TOL, NaN equal to NaN (a cell whose rollouts store no statistic)."""
+    both_nan = np.isnan(a) & np.isnan(b)
+    return bool(np.all(both_nan | (np.abs(a - b) <= EXACT_TOL)))
 
 
 def read_baseline(path: Path) -> pd.DataFrame:
@@ -91,9 +126,11 @@ class CellVerdict:
     tolerance: float
     n_baseline: int
     n_current: int
-    verdict: str  # ok | regressed | improved | rollouts changed | config changed | missing
+    verdict: str  # ok | regressed | improved | rollouts changed | config changed | missing | numbers differ ...
     explored_baseline: float = math.nan
     explored_current: float = math.nan
+    #: "exact" (every seed under the same record: numbers must be equal) or "statistical"
+    mode: str = "statistical"
 
     @property
     def ok(self) -> bool:
@@ -134,22 +171,29 @@ def compare(baseline: pd.DataFrame, current: pd.DataFrame, abs_floor: float = DE
         merged = b.merge(c, on="seed", suffixes=("_b", "_c"))
         c_scores = c["score"].to_numpy(float)
         d = float(c_scores.mean() - b_scores.mean())
-        tol = tolerance(b_scores, c_scores, abs_floor, alpha)
+        exact = len(merged) == len(b) and all(same_numbers_expected(row_record(r, "_b"), row_record(r, "_c"))
+                                              for _, r in merged.iterrows())
+        tol = 0.0 if exact else tolerance(b_scores, c_scores, abs_floor, alpha)
+        eb, ec = b["frac_explored"].to_numpy(float), c["frac_explored"].to_numpy(float)
+        checked = np.isfinite(eb).all() and np.isfinite(ec).all()
         if (merged["config_hash_b"] != merged["config_hash_c"]).any():
             verdict = "config changed"
         elif len(merged) < len(b):
             verdict = "missing"
+        elif exact:
+            same = (_equal(merged["score_b"].to_numpy(float), merged["score_c"].to_numpy(float))
+                    and _equal(merged["frac_explored_b"].to_numpy(float), merged["frac_explored_c"].to_numpy(float)))
+            verdict = "ok" if same else "numbers differ under the same record"
         elif abs(d) <= tol:
             verdict = "ok"
         else:
             verdict = "regressed" if d < 0 else "improved"
-        eb, ec = b["frac_explored"].to_numpy(float), c["frac_explored"].to_numpy(float)
-        checked = np.isfinite(eb).all() and np.isfinite(ec).all()
-        if checked and verdict in ("ok", "improved") and \
+        if not exact and checked and verdict in ("ok", "improved") and \
                 abs(ec.mean() - eb.mean()) > tolerance(eb, ec, EXPLORED_FLOOR, alpha):
             verdict = "rollouts changed"
         out.append(CellVerdict(key, float(b_scores.mean()), float(c_scores.mean()), d, tol, len(b), len(c), verdict,
-                               float(eb.mean()) if checked else math.nan, float(ec.mean()) if checked else math.nan))
+                               float(eb.mean()) if checked else math.nan, float(ec.mean()) if checked else math.nan,
+                               "exact" if exact else "statistical"))
     return out
 
 
@@ -163,7 +207,7 @@ def junit_xml(verdicts: list[CellVerdict], suite: str) -> str:
     for v in verdicts:
         lines.append(f"  <testcase classname={quoteattr(suite)} name={quoteattr(v.label())}>")
         if not v.ok:
-            msg = (f"{v.verdict}: baseline {v.baseline_mean:.2f}, current {v.current_mean:.2f}, "
+            msg = (f"{v.verdict} ({v.mode}): baseline {v.baseline_mean:.2f}, current {v.current_mean:.2f}, "
                    f"delta {v.delta:+.2f}, tolerance {v.tolerance:.2f}, explored fraction "
                    f"{v.explored_baseline:.3f} -> {v.explored_current:.3f}")
             lines.append(f"    <failure message={quoteattr(msg)}/>")

@@ -27,7 +27,7 @@ import pandas as pd
 import torch
 
 import ocean_bench
-from ocean_bench import OceanBenchError, torch_save_atomic
+from ocean_bench import OceanBenchError, numerics, torch_save_atomic
 from ocean_bench.agents import make_agent
 from ocean_bench.allocator import keep_freed_memory
 from ocean_bench.buffer import ReplayBuffer
@@ -183,6 +183,7 @@ def run_population(specs: list[RunSpec], results_root: Path,
     specs = sorted(specs, key=lambda s: s.seed)
     if len({population_key(s) for s in specs}) != 1 or len({s.seed for s in specs}) != len(specs):
         raise OceanBenchError("a population is seeds of one cell: the specs must differ in their seed only")
+    numerics.apply(specs[0].numerics)  # a portable run never trains on another path
     check_writable(results_root, specs[0].suite)
     keep_freed_memory()  # rollouts' large temporaries are reused, not mapped anew at every model step
     manifests = {}

@@ -37,7 +37,7 @@ ROOT = Path(ocean_bench.__file__).resolve().parent
 
 #: module-name prefixes per layer above the leaves, bottom up; a prefix covers its submodules
 LAYERS = (
-    ("ocean_bench.config",),
+    ("ocean_bench.config", "ocean_bench.record"),
     ("ocean_bench.data", "ocean_bench.envs", "ocean_bench.evaluate", "ocean_bench.dynamics", "ocean_bench.rollout",
      "ocean_bench.profiles", "ocean_bench.buffer", "ocean_bench.population"),
     ("ocean_bench.agents",),

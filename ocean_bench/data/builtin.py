@@ -11,6 +11,7 @@ snapshots (:mod:`ocean_bench.data.policy_data`); medium-expert is medium + exper
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -117,7 +118,7 @@ def _versions() -> dict[str, str]:
     import mujoco
     import torch
 
-    return {"numpy": np.__version__, "torch": torch.__version__, "mujoco": mujoco.__version__}
+    return {"numpy": np.__version__, "torch": torch.__version__, "mujoco": mujoco.__version__, "numerics": "portable"}
 
 
 def record_fingerprint(path: Path, ds: Dataset) -> dict:
@@ -159,28 +160,79 @@ def check_fingerprint(path: Path, ds: Dataset) -> bool | None:
     return False
 
 
+def mujoco_version() -> str:
+    import mujoco
+
+    return mujoco.__version__
+
+
+def made_with() -> dict[str, str]:
+    """What a built-in dataset's floats depend on: the numeric path (always portable) and MuJoCo's version."""
+    return {"numerics": "portable", "mujoco": mujoco_version()}
+
+
+def read_made_with(path: Path) -> dict | None:
+    """The :func:`made_with` stored in a cache file (None for a file written before it was stored)."""
+    with np.load(path, allow_pickle=False) as z:
+        return json.loads(str(z["made_with"])) if "made_with" in z.files else None
+
+
+def generate_to(task: str, size: int | None, seed: int, path: str, rebuild: bool = False, progress=None) -> None:
+    """Generate ``task``'s built-in data into the cache file ``path`` (with :func:`made_with`); run on the
+    portable path by :func:`load_builtin`."""
+    info = get_task(task)
+    if info.kind == "random":
+        ds = generate_random(task, size or DEFAULT_SIZE, seed, progress=progress)
+    elif info.kind == "medium-expert":
+        ds = medium_expert(task, size, seed, progress, rebuild)
+    else:
+        from ocean_bench.data.policy_data import generate_policy_data
+
+        ds = generate_policy_data(task, size, seed, progress=progress)
+    ds.save_npz(Path(path), extra={"made_with": json.dumps(made_with())})
+
+
+def _cached(path: Path, task: str, rebuild: bool) -> Dataset | None:
+    """The cache file's dataset; None when it must be generated: absent, unreadable with ``rebuild`` (moved
+    aside), or made on a CPU-dependent numeric path (moved aside to ``<name>.unportable``). A file made under
+    another MuJoCo version is used, with one warning line."""
+    if not path.exists():
+        return None
+    ds = read_cache(path, lambda p: Dataset.load_npz(p, task, "builtin"), rebuild)
+    if ds is None:
+        return None
+    made = read_made_with(path)
+    if made is None or made.get("numerics") != "portable":
+        aside = path.with_name(path.name + ".unportable")
+        os.replace(path, aside)
+        print(f"warning: cache file {path} was generated on a CPU-dependent numeric path; moved to {aside.name}, "
+              "generating it again on the portable path", file=sys.stderr)
+        return None
+    if made.get("mujoco") != mujoco_version():
+        print(f"warning: built-in {task} ({path.name}) was generated with MuJoCo {made.get('mujoco')}, this is "
+              f"MuJoCo {mujoco_version()}: its data are not this version's (--rebuild generates them again)",
+              file=sys.stderr)
+    return ds
+
+
 def load_builtin(task: str, size: int | None = None, seed: int = 0, progress=None,
                  rebuild: bool = False) -> Dataset:
     """The built-in dataset for ``task`` with ``size`` transitions (None: the full size), from cache
-    or generated; a generated one is checked against the recorded fingerprint (:func:`check_fingerprint`).
-    medium-expert of ``size`` is medium of ``size // 2`` then expert of the rest. An unreadable cache
-    file is a one-line error, or with ``rebuild`` moved aside and generated again (:func:`read_cache`)."""
+    or generated on the portable numeric path (:func:`ocean_bench.numerics.call_portable`, in a child
+    process when this one computes on another path); a generated one is checked against the recorded
+    fingerprint (:func:`check_fingerprint`). medium-expert of ``size`` is medium of ``size // 2`` then
+    expert of the rest. An unreadable cache file is a one-line error, or with ``rebuild`` moved aside and
+    generated again (:func:`read_cache`)."""
+    from ocean_bench.numerics import call_portable
+
     info = get_task(task)
     path = builtin_path(task, size, seed)
     with file_lock(path):  # concurrent runs wait for the first to generate it
-        if path.exists():
-            ds = read_cache(path, lambda p: Dataset.load_npz(p, task, "builtin"), rebuild)
-            if ds is not None:
-                return ds
-        if info.kind == "random":
-            ds = generate_random(task, size or DEFAULT_SIZE, seed, progress=progress)
-        elif info.kind == "medium-expert":
-            ds = medium_expert(task, size, seed, progress, rebuild)
-        else:
-            from ocean_bench.data.policy_data import generate_policy_data
-
-            ds = generate_policy_data(task, size, seed, progress=progress)
-        ds.save_npz(path)
+        ds = _cached(path, task, rebuild)
+        if ds is not None:
+            return ds
+        call_portable(generate_to, task, size, seed, str(path), rebuild, progress=progress)
+        ds = Dataset.load_npz(path, task, "builtin")
     verified = FINGERPRINT_STATUS[check_fingerprint(path, ds)]
     scores = info.normalize(ds.episode_returns())
     print(f"built-in {task}: generated {len(ds):,} transitions, {len(scores):,} episodes, normalized score "

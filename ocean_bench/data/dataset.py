@@ -122,11 +122,12 @@ class Dataset:
         """Undiscounted return of every episode (:func:`ocean_bench.data.summary.episode_returns`)."""
         return episode_returns(self.rewards, self.terminals, self.timeouts)
 
-    def save_npz(self, path: Path) -> None:
-        """Write the fields and their fingerprint atomically (temp file, then rename)."""
+    def save_npz(self, path: Path, extra: dict[str, str] | None = None) -> None:
+        """Write the fields and their fingerprint (and ``extra`` strings) atomically (temp file, then rename)."""
         def write(tmp: Path) -> None:
             with open(tmp, "wb") as fh:
-                np.savez(fh, fingerprint=np.array(self.fingerprint), **{name: getattr(self, name) for name in FIELDS})
+                np.savez(fh, fingerprint=np.array(self.fingerprint), **{k: np.array(v) for k, v in (extra or {}).items()},
+                         **{name: getattr(self, name) for name in FIELDS})
 
         write_atomic(path, write)
 

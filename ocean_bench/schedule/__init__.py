@@ -204,15 +204,20 @@ def plan_threads(root: Path, populations: list[list[RunSpec]], requested: int | 
     continues by default with the thread count its manifest recorded, so that its numbers are the ones
     it would have had; an explicit ``requested`` that differs is honoured, with a warning. A previous
     record of another CPU model, device or library version is warned about (that cannot be chosen).
-    A population whose members recorded different thread counts takes its first member's."""
+    A population whose members recorded different thread counts takes its first member's. A portable
+    population's default is :data:`~ocean_bench.numerics.PORTABLE_THREADS`, not ``default`` (a count taken
+    from the machine's cores would give other numbers on another machine)."""
+    from ocean_bench.numerics import PORTABLE_THREADS
     from ocean_bench.record import compute_record, differences
 
-    now = compute_record()
+    here = compute_record()
     out, warnings = [], []
     for pop in populations:
+        now = {**here, "numerics": pop[0].numerics}
         before = {sp.run_id: (previous_manifest(root, sp.suite, sp.run_id) or {}).get("record") for sp in pop}
         recorded = [r["torch_threads"] for r in before.values() if r and isinstance(r.get("torch_threads"), int)]
-        threads = requested if requested is not None else (recorded[0] if recorded else default)
+        fallback = PORTABLE_THREADS if pop[0].numerics == "portable" else default
+        threads = requested if requested is not None else (recorded[0] if recorded else fallback)
         out.append(threads)
         for sp in pop:
             rec = before[sp.run_id]
@@ -250,6 +255,12 @@ def execute_population(specs: list[RunSpec], root: str, threads: int) -> list[tu
     others train together (:func:`ocean_bench.train.run_population`), holding their locks until the
     population ends, each writing its own progress file. When the population raises, every member that
     is not done fails with its error line (a member whose manifest does not say so is marked failed)."""
+    from ocean_bench.numerics import apply
+
+    try:
+        apply(specs[0].numerics)  # before torch computes anything in this worker
+    except OceanBenchError as exc:
+        return [(sp.run_id, "failed", str(exc)) for sp in specs]
     import torch
 
     from ocean_bench.locks import try_lock

@@ -58,7 +58,25 @@ def run_local(populations: list[list[RunSpec]], root: Path, workers: int = 1, th
     torch threads per population (default: cores / workers), or a list of one per population
     (:func:`~ocean_bench.schedule.plan_threads`). A worker that dies (killed, out of memory)
     fails only the runs of the population it was working on that it had started (the others are
-    retried); the pool is rebuilt for the rest."""
+    retried); the pool is rebuilt for the rest. Workers start under their populations' numeric path
+    (:func:`ocean_bench.numerics.environment`; one pool after another when populations differ in it)."""
+    from ocean_bench.numerics import environment
+
+    groups: dict[str, list[int]] = {}
+    for i, pop in enumerate(populations):
+        if pop:
+            groups.setdefault(pop[0].numerics, []).append(i)
+    if len(groups) > 1:
+        results: dict[str, str] = {}
+        for idx in groups.values():
+            per = [threads[i] for i in idx] if isinstance(threads, list) else threads
+            results.update(run_local([populations[i] for i in idx], root, workers, per, on_event, poll))
+        return results
+    with environment(next(iter(groups), "default")):
+        return _run_pools(populations, root, workers, threads, on_event, poll)
+
+
+def _run_pools(populations, root, workers, threads, on_event, poll) -> dict[str, str]:
     event = on_event or (lambda kind, spec, err: None)
     of_run = threads_of_runs(populations, threads or threads_per_worker(workers))
     results: dict[str, str] = {}

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ocean_bench import OceanBenchError
 from ocean_bench.config import RunSpec
+from ocean_bench.numerics import PORTABLE_ENV
 from ocean_bench.schedule import execute_population, run_state, threads_of_runs
 
 
@@ -44,7 +45,8 @@ def run_ray(populations: list[list[RunSpec]], root: Path, address: str | None = 
         refs = {}
         for pop in populations:
             cpus = of_run[pop[0].run_id]
-            task = ray.remote(num_cpus=cpus, max_retries=0)(execute_population)
+            env = PORTABLE_ENV if pop[0].numerics == "portable" else {}  # set before the worker loads torch
+            task = ray.remote(num_cpus=cpus, max_retries=0, runtime_env={"env_vars": env})(execute_population)
             refs[task.remote(pop, str(Path(root).resolve()), cpus)] = pop
             for spec in pop:
                 event("start", spec, None)

@@ -410,7 +410,8 @@ def _print_matrix(s, specs, pops: list[list]) -> None:
     total_steps = sum(sp.total_steps for sp in specs)
     dev = specs[0].device
 
-    rates = {p: rates_for_estimate(dev, p) for p in sorted(set(size.values()))}
+    path = specs[0].numerics if len({sp.numerics for sp in specs}) == 1 else "default"
+    rates = {p: rates_for_estimate(dev, p, path) for p in sorted(set(size.values()))}
 
     def cost(group) -> float:
         return sum(estimate_seconds(sp, size[sp.run_id], dev, rates[size[sp.run_id]][0]) for sp in group) / 3600
@@ -624,6 +625,11 @@ MAX_BENCH_POPULATION = 1024
 def bench(
     seconds: float = typer.Option(0.7, help="Measuring time per item, in 5 windows whose median counts."),
     population: int = typer.Option(8, help="The population size measured beside P = 1 (CUDA: twice this)."),
+    numerics: str = typer.Option("default", help="The numeric path measured: default | portable (measured in a "
+                                 "child process on that path, at one torch thread)."),
+    compare_numerics: bool = typer.Option(False, "--compare-numerics", help="Measure the default and the portable "
+                                          "path side by side, both at the portable path's one torch thread, and "
+                                          "print each rate's portable/default ratio."),
 ) -> None:
     """Throughput on this machine (CPU, and CUDA when present): agent updates in seed-steps/s for a
     single seed and for a population (seeds batched in one process); OfflineRL-Kit's reference rates
@@ -632,27 +638,36 @@ def bench(
     from rich.table import Table
 
     from ocean_bench.config import check_range
-    from ocean_bench.estimate import HIGH_LOAD, REFERENCE, keep_rates, load_per_core, measured_rates
+    from ocean_bench.estimate import HIGH_LOAD, REFERENCE, keep_rates, load_per_core, measured_rates_on
+    from ocean_bench.numerics import PORTABLE_THREADS, check_cpu, check_name
 
     try:
         check_range("--seconds", seconds, "> 0")
         check_range("--population", population, f"[1, {MAX_BENCH_POPULATION}]")
+        check_name(numerics)
+        if numerics == "portable" or compare_numerics:
+            check_cpu()
     except OceanBenchError as exc:
         _fail(exc)
-    columns = [("cpu", 1), ("cpu", population)]
+    paths = ["default", "portable"] if compare_numerics else [numerics]
+    if "portable" in paths:  # the same thread count on both sides of a ratio, and in the kept rates' key
+        torch.set_num_threads(PORTABLE_THREADS)
+    columns = [("cpu", p, path) for p in (1, population) for path in paths]
     if torch.cuda.is_available():
-        columns += [("cuda", 1), ("cuda", 2 * population)]
+        columns += [("cuda", 1, "default"), ("cuda", 2 * population, "default")]
     table = Table(title=f"ocean-bench throughput (walker2d sizes, batch 256 per seed; torch {torch.__version__}, "
                         f"{torch.get_num_threads()} CPU threads)")
     table.add_column("item")
-    for dev, p in columns:
-        table.add_column(f"{dev} P={p}")
+    for dev, p, path in columns:
+        table.add_column(f"{dev} P={p}" + (f" {path}" if len(paths) > 1 or path != "default" else ""))
+        if compare_numerics and path == "portable":
+            table.add_column(f"P={p} portable/default")
     table.add_column("OfflineRL-Kit (reference, 2-core CPU, one seed)")
     load = load_per_core()
-    rates = {(d, p): measured_rates(d, seconds, population=p) for d, p in columns}
+    rates = {(d, p, path): measured_rates_on(path, d, seconds, population=p) for d, p, path in columns}
     load = max(load, load_per_core())
-    for (d, p), r in rates.items():
-        kept = keep_rates(d, p, r, load)
+    for (d, p, path), r in rates.items():
+        kept = keep_rates(d, p, r, load, path)
     labels = {"sac_steps_per_s": "SAC update, seed-steps/s",
               "sac_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
               "combo_steps_per_s": "COMBO update, seed-steps/s",
@@ -666,7 +681,11 @@ def bench(
               "model_rows_bf16_per_s": "  same, bf16 matmuls (opt-in: rollout.model_precision)"}
     for key, label in labels.items():
         per_seed = key.endswith("_steps_per_s") and not key.startswith("dynamics")
-        cells = [f"{rates[(d, p)][key] * (p if per_seed else 1):,.0f}" for d, p in columns]
+        cells = []
+        for d, p, path in columns:
+            cells.append(f"{rates[(d, p, path)][key] * (p if per_seed else 1):,.0f}")
+            if compare_numerics and path == "portable":
+                cells.append(f"{rates[(d, p, path)][key] / rates[(d, p, 'default')][key]:.2f}")
         ref = REFERENCE.get(key.replace("_bf16", "")) if "bf16" not in key else None
         table.add_row(label, *cells, f"{ref:,.0f}" if ref else "")
     console.print(table)

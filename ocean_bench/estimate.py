@@ -154,11 +154,12 @@ def rates_path() -> Path:
     return cache_dir() / "rates.json"
 
 
-def _rates_key(device: str, population: int) -> str:
-    """Kept rates belong to one device, population, thread count, CPU model and torch version."""
+def _rates_key(device: str, population: int, numerics: str = "default") -> str:
+    """Kept rates belong to one device, population, thread count, CPU model, torch version and numeric path."""
     from ocean_bench.record import cpu_model
 
-    return f"{device}|P={population}|threads={torch.get_num_threads()}|{cpu_model()}|torch {torch.__version__}"
+    path = "" if numerics == "default" else f"|numerics={numerics}"
+    return f"{device}|P={population}|threads={torch.get_num_threads()}|{cpu_model()}|torch {torch.__version__}{path}"
 
 
 def _read_kept() -> dict:
@@ -170,19 +171,19 @@ def _read_kept() -> dict:
     return kept if isinstance(kept, dict) else {}
 
 
-def keep_rates(device: str, population: int, rates: dict[str, float], load: float) -> Path:
-    """Keep ``rates`` (measured now at this thread count, at ``load`` per core) for later dry runs."""
+def keep_rates(device: str, population: int, rates: dict[str, float], load: float, numerics: str = "default") -> Path:
+    """Keep ``rates`` (measured now on ``numerics`` at this thread count, at ``load`` per core) for later dry runs."""
     kept = _read_kept()
-    kept[_rates_key(device, population)] = {"rates": rates, "measured": time.strftime("%Y-%m-%d %H:%M"),
+    kept[_rates_key(device, population, numerics)] = {"rates": rates, "measured": time.strftime("%Y-%m-%d %H:%M"),
                                             "torch_threads": torch.get_num_threads(), "load_per_core": load}
     write_atomic(rates_path(), lambda tmp: tmp.write_text(json.dumps(kept, indent=2, sort_keys=True)))
     return rates_path()
 
 
-def kept_rates(device: str, population: int) -> dict | None:
-    """The entry ``bench`` kept for this device, population, thread count, CPU and torch; None if none is
-    kept or it is not a full set of positive rates."""
-    entry = _read_kept().get(_rates_key(device, population))
+def kept_rates(device: str, population: int, numerics: str = "default") -> dict | None:
+    """The entry ``bench`` kept for this device, population, thread count, CPU, torch and numeric path; None
+    if none is kept or it is not a full set of positive rates."""
+    entry = _read_kept().get(_rates_key(device, population, numerics))
     try:
         rates = {k: float(v) for k, v in entry["rates"].items()}
         ok = set(RATE_KEYS) <= set(rates) and all(math.isfinite(v) and v > 0 for v in rates.values())
@@ -191,18 +192,41 @@ def kept_rates(device: str, population: int) -> dict | None:
         return None
 
 
-def rates_for_estimate(device: str = "cpu", population: int = 1) -> tuple[dict[str, float], str]:
-    """The rates a cost estimate uses and a line saying where they came from: those ``bench`` kept, else
-    measured now (not kept: a dry run may run on a busy machine), flagged when the load was high."""
-    entry = kept_rates(device, population)
+def measured_rates_on(numerics: str, device: str = "cpu", seconds: float = 0.7, population: int = 1) -> dict:
+    """:func:`measured_rates` on the numeric path ``numerics``: here for ``default``; for ``portable`` here
+    when this process is portable, else in a portable child process (:func:`ocean_bench.numerics.call_portable`,
+    at its one thread)."""
+    from ocean_bench.numerics import call_portable
+
+    if numerics == "default":
+        return measured_rates(device, seconds, population=population)
+    return call_portable(_measured_rates_portable, device, seconds, population)
+
+
+def _measured_rates_portable(device: str, seconds: float, population: int, progress=None) -> dict:
+    return measured_rates(device, seconds, population=population)
+
+
+def rates_for_estimate(device: str = "cpu", population: int = 1,
+                       numerics: str = "default") -> tuple[dict[str, float], str]:
+    """The rates a cost estimate uses and a line saying where they came from: those ``bench`` kept for the
+    runs' numeric path ``numerics``, else measured now on this process's path (not kept: a dry run may run
+    on a busy machine), flagged when the load was high or the path is not the runs'."""
+    from ocean_bench.numerics import current
+
+    entry = kept_rates(device, population, numerics)
     if entry is not None:
         return entry["rates"], (f"rates kept by `ocean-bench bench` on {entry['measured']} at "
-                                f"{entry['torch_threads']} torch threads, load {entry['load_per_core']:.2f} per core")
+                                f"{entry['torch_threads']} torch threads, load {entry['load_per_core']:.2f} per core"
+                                + ("" if numerics == "default" else f", {numerics} numerics"))
     before = load_per_core()
     rates = measured_rates(device, population=population)
     load = max(before, load_per_core())
     line = (f"rates measured now at {torch.get_num_threads()} torch threads (none kept: `ocean-bench bench` on an "
             "idle machine keeps them)")
+    if numerics != current():
+        line += (f"; on the {current()} numeric path, not the runs' {numerics} (`ocean-bench bench --numerics "
+                 f"{numerics}` keeps that path's rates)")
     if load >= HIGH_LOAD:
         line += f"; the load was high ({load:.2f} per core), so the estimate is too high"
     return rates, line

@@ -88,7 +88,7 @@ def check_cpu() -> None:
     flags = cpu_flags()
     missing = [f for f in PORTABLE_FLAGS if flags is None or f not in flags]
     if missing:
-        raise OceanBenchError(f"numerics 'portable' needs a CPU with {' and '.join(PORTABLE_FLAGS).upper()}; "
+        raise OceanBenchError(f"numerics 'portable' needs a CPU with {' and '.join(f.upper() for f in PORTABLE_FLAGS)}; "
                               f"{cpu_model()} has no {', '.join(missing).upper()}: use --numerics default")
 
 
@@ -184,6 +184,7 @@ def call_portable(fn: Callable, *args, progress: Callable[[int], None] | None = 
                 raise OceanBenchError(f"the portable-path process computing {fn.__name__} died "
                                       f"(exit code {proc.exitcode})")
         kind, value = parent.recv()
+        proc.join(timeout=30)  # its last ticks are flushed as it exits
         _drain(ticks, progress)
     finally:
         proc.join(timeout=30)

@@ -106,3 +106,23 @@ def test_a_run_on_the_export_is_bit_identical(home, tmp_path):
     pd.testing.assert_frame_equal(a[cols], b[cols])
     assert set(a["score_reference"]) == {"d4rl"} and set(b["score_reference"]) == {"minari"}
     assert (a["score_ref_min"] == b["score_ref_min"]).all() and (a["score_ref_max"] == b["score_ref_max"]).all()
+
+
+def test_an_export_names_the_mujoco_that_made_its_data_and_a_reader_under_another_says_so(home, capsys):
+    import mujoco
+
+    pytest.importorskip("minari")
+    _export(TASK, "--source", "builtin", "--size", str(SIZE))
+    meta_path = home / EXPORT / "data" / "metadata.json"
+    meta = json.loads(meta_path.read_text())
+    assert meta["ocean_bench"]["mujoco"] == mujoco.__version__ and meta["ocean_bench"]["numerics"] == "portable"
+    capsys.readouterr()
+    assert load_dataset(DataSpec(task=EXPORT, source="minari")).meta["mujoco"] == mujoco.__version__
+    assert "MuJoCo" not in capsys.readouterr().err
+    meta["ocean_bench"]["mujoco"] = "3.1.0"
+    meta_path.write_text(json.dumps(meta))
+    load_dataset(DataSpec(task=EXPORT, source="minari"))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"generated with MuJoCo 3.1.0, this is MuJoCo {mujoco.__version__}" in err[0]
+    info = runner.invoke(app, ["data", "info", TASK, "--source", "builtin", "--size", str(SIZE)])
+    assert f"mujoco: {mujoco.__version__}" in info.output and "numerics: portable" in info.output

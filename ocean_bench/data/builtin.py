@@ -212,6 +212,7 @@ def _cached(path: Path, task: str, rebuild: bool) -> Dataset | None:
         print(f"warning: built-in {task} ({path.name}) was generated with MuJoCo {made.get('mujoco')}, this is "
               f"MuJoCo {mujoco_version()}: its data are not this version's (--rebuild generates them again)",
               file=sys.stderr)
+    ds.meta.update(made)
     return ds
 
 
@@ -233,6 +234,7 @@ def load_builtin(task: str, size: int | None = None, seed: int = 0, progress=Non
             return ds
         call_portable(generate_to, task, size, seed, str(path), rebuild, progress=progress)
         ds = Dataset.load_npz(path, task, "builtin")
+        ds.meta.update(read_made_with(path))
     verified = FINGERPRINT_STATUS[check_fingerprint(path, ds)]
     scores = info.normalize(ds.episode_returns())
     print(f"built-in {task}: generated {len(ds):,} transitions, {len(scores):,} episodes, normalized score "

@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -237,6 +238,15 @@ def read_minari(task: str, data_dir: Path | None = None) -> Dataset:
     keep_meta = {k: meta[k] for k in ("dataset_id", "minari_version", "total_episodes", "total_steps",
                                       "algorithm_name") if k in meta}
     keep_meta["score_reference"] = score_reference(meta, str(data_dir / METADATA_FILE))
+    made_mujoco = (meta.get("ocean_bench") or {}).get("mujoco")
+    if made_mujoco is not None:  # an export of ocean-bench's built-in data, made under this MuJoCo
+        keep_meta["mujoco"] = made_mujoco
+        import mujoco
+
+        if made_mujoco != mujoco.__version__:
+            print(f"warning: Minari dataset {data_dir} holds ocean-bench built-in data generated with MuJoCo "
+                  f"{made_mujoco}, this is MuJoCo {mujoco.__version__}: generated here, they would differ",
+                  file=sys.stderr)
     if (problem := env_spec_problem(meta)) is not None:
         keep_meta["env_spec_problem"] = problem
     return Dataset(

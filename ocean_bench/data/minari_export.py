@@ -115,7 +115,8 @@ def export_minari(ds: Dataset, dataset_id: str, root: Path, env_id: str, env_kwa
     meta_path = data_dir / METADATA_FILE
     meta = json.loads(meta_path.read_text())
     meta["ocean_bench"] = {"task": ds.task, "source": ds.source, "fingerprint": ds.fingerprint,
-                           "final_step_unflagged": not bool(ds.terminals[-1] or ds.timeouts[-1])}
+                           "final_step_unflagged": not bool(ds.terminals[-1] or ds.timeouts[-1]),
+                           **{k: ds.meta[k] for k in ("numerics", "mujoco") if k in ds.meta}}  # what made built-in data
     meta_path.write_text(json.dumps(meta))
     back = read_minari(f"{get_task(ds.task).env}-random-v2", data_dir)  # the same env's shapes
     if back.fingerprint != ds.fingerprint:

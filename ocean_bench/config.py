@@ -6,8 +6,9 @@ import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass, field, replace
+from typing import Any
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, plugins
 
 #: the model-based algorithms (dynamics ensemble, rollouts) and the model-free baselines of Table 1
 #: (trained by the same loop on the dataset alone: no ensemble, no rollouts, all-real batches)
@@ -85,7 +86,8 @@ HASHED_IF_CHANGED = {"dynamics.precision": "fp32", "agent.precision": "fp32",
                      "agent.policy_noise": 0.2, "agent.noise_clip": 0.5, "agent.policy_freq": 2,
                      "agent.td3bc_normalize_states": True, "agent.iql_expectile": 0.7, "agent.iql_beta": 3.0,
                      "agent.iql_adv_max": 100.0, "agent.iql_actor_lr": 3e-4, "agent.iql_value_lr": 3e-4,
-                     "agent.iql_reward_scaling": True}
+                     "agent.iql_reward_scaling": True, "rollout.params": (), "rollout.plugin": "",
+                     "agent.params": (), "agent.plugin": ""}
 
 
 def check_precision(what: str, value: str) -> None:
@@ -175,6 +177,47 @@ def check_device(device: str) -> None:
         raise OceanBenchError(f"device {device!r}: no CUDA GPU is visible to torch here; use --device cpu")
     if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
         raise OceanBenchError(f"device {device!r}: this machine has {torch.cuda.device_count()} CUDA GPU(s)")
+
+
+def find_plugin(kind: str, name: str) -> plugins.Plugin:
+    """The installed plugin ``name`` of ``kind`` ("rollout" or "agent"); one-line error naming the
+    built-ins and the installed plugins when there is none (see :mod:`ocean_bench.plugins`)."""
+    builtins = ROLLOUTS if kind == "rollout" else ALGOS
+    plugin = plugins.find(kind, name, builtins)
+    if plugin is None:
+        what = "rollout" if kind == "rollout" else "algo"
+        extra = sorted({p.name for p in plugins.declared(kind)} - set(builtins))
+        raise OceanBenchError(f"unknown {what} {name!r}; valid: {', '.join(builtins)}"
+                              + (f"; installed plugins: {', '.join(extra)}" if extra else ""))
+    return plugin
+
+
+def resolve_plugin(cfg, kind: str, name: str) -> None:
+    """Set ``cfg.params`` (the plugin's parameters, checked, defaults filled in) and ``cfg.plugin`` (its
+    distribution and version) of a frozen config section whose strategy / algo is plugin ``name``."""
+    plugin = find_plugin(kind, name)
+    params = plugins.resolve_params(plugin, dict(cfg.params), f"{kind}.{name}", check_range)
+    if kind == "agent" and (like := getattr(plugins.load(plugin), "like", None)) not in MODEL_BASED:
+        raise OceanBenchError(f"agent plugin {name!r} ({plugin.identity}): its class attribute `like` must name "
+                              f"the built-in algorithm whose loop and settings it takes ({', '.join(MODEL_BASED)}), "
+                              f"got {like!r}")
+    object.__setattr__(cfg, "params", params)
+    object.__setattr__(cfg, "plugin", plugin.identity)
+
+
+def refuse_params(cfg, kind: str, name: str) -> None:
+    """One-line error when a built-in strategy / algo ``name`` is given plugin parameters."""
+    if cfg.params or cfg.plugin:
+        raise OceanBenchError(f"{kind} {name!r} is built in: it takes no plugin parameters, got "
+                              f"{dict(cfg.params) or cfg.plugin!r}")
+
+
+def base_algo(algo: str) -> str:
+    """The built-in algorithm whose loop defaults, dynamics and per-task settings ``algo`` takes:
+    itself, or an agent plugin's ``like``."""
+    if algo in ALGOS or algo in ("sac",):
+        return algo
+    return plugins.load(find_plugin("agent", algo)).like
 
 
 def drop_unchanged(section: str, d: dict) -> dict:
@@ -357,7 +400,16 @@ class AgentConfig:
     #: rewards scaled by 1000 / (max - min episode return of the dataset), as IQL for locomotion
     iql_reward_scaling: bool = True
 
+    #: an agent plugin's parameters, ``(name, value)`` pairs sorted by name with its defaults filled in,
+    #: and its distribution and version (set from the installed plugin; empty for a built-in algo)
+    params: tuple[tuple[str, Any], ...] = ()
+    plugin: str = ""
+
     def __post_init__(self) -> None:
+        if self.algo in ALGOS or self.algo == "sac":
+            refuse_params(self, "algo", self.algo)
+        else:
+            resolve_plugin(self, "agent", self.algo)
         check_precision("agent precision", self.precision)
         check_choice("actor_lr_schedule", self.actor_lr_schedule, LR_SCHEDULES, none_ok=True)
         check_choice("bc_objective", self.bc_objective, ("mse", "nll"))
@@ -399,10 +451,16 @@ class RolloutConfig:
     #: precision of the ensemble forward in rollouts and u_max: "fp32", or "bf16" (opt-in: ~3x faster
     #: on CPUs with AMX, changes numerics; see docs/speed.md)
     model_precision: str = "fp32"
+    #: a rollout plugin's parameters, ``(name, value)`` pairs sorted by name with its defaults filled
+    #: in, and its distribution and version (set from the installed plugin; empty for a built-in)
+    params: tuple[tuple[str, Any], ...] = ()
+    plugin: str = ""
 
     def __post_init__(self) -> None:
-        if self.strategy not in ROLLOUTS:
-            raise OceanBenchError(f"unknown rollout {self.strategy!r}; valid: {', '.join(ROLLOUTS)}")
+        if self.strategy in ROLLOUTS:
+            refuse_params(self, "rollout", self.strategy)
+        else:
+            resolve_plugin(self, "rollout", self.strategy)
         if self.selection not in SELECTIONS:
             raise OceanBenchError(f"unknown selection {self.selection!r}; valid: {', '.join(SELECTIONS)}")
         if isinstance(self.delta, str) and self.delta != "random":
@@ -450,7 +508,7 @@ class RunSpec:
     def __post_init__(self) -> None:
         check_ranges(None, self)
         check_device(self.device)
-        if self.agent.algo not in ALGOS:
+        if self.agent.algo not in ALGOS and not self.agent.plugin:
             raise OceanBenchError(f"unknown algo {self.agent.algo!r}; valid: {', '.join(ALGOS)}")
         if self.agent.algo in MODEL_FREE and (bad := model_options(self)):
             raise OceanBenchError(f"{self.agent.algo} is model-free (no dynamics model, no rollouts, all-real "
@@ -514,14 +572,15 @@ def model_options(spec: RunSpec) -> list[str]:
 def resolve_agent(cfg: AgentConfig) -> AgentConfig:
     """``cfg`` with its None fields of :data:`AGENT_RESOLVED` set to the algorithm's defaults
     (``ALGO_DEFAULTS``; plain SAC: ``SAC_DEFAULTS``). ``target_entropy`` may stay None (-|A|)."""
-    defaults = ALGO_DEFAULTS.get(cfg.algo, SAC_DEFAULTS)
+    defaults = ALGO_DEFAULTS.get(base_algo(cfg.algo), SAC_DEFAULTS)
     return replace(cfg, **{k: defaults[k] for k in AGENT_RESOLVED if getattr(cfg, k) is None and k in defaults})
 
 
 def resolve_dynamics(cfg: DynamicsConfig, algo: str = "mopo") -> DynamicsConfig:
     """``cfg`` with its None fields set to the algorithm's defaults (``ALGO_DYNAMICS_DEFAULTS``);
     fields already set stay, so resolving twice changes nothing."""
-    return replace(cfg, **{k: v for k, v in ALGO_DYNAMICS_DEFAULTS[algo].items() if getattr(cfg, k) is None})
+    defaults = ALGO_DYNAMICS_DEFAULTS[base_algo(algo)]
+    return replace(cfg, **{k: v for k, v in defaults.items() if getattr(cfg, k) is None})
 
 
 def override(obj, **changes):

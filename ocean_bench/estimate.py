@@ -220,7 +220,8 @@ def estimate_seconds(spec: RunSpec, population: int = 1, device: str = "cpu",
     rows of every refill (every slot of every step: rollouts compute all B x h rows, so early
     terminations save nothing) at the rates of the run's precisions. A model-free baseline: its
     gradient steps only (its own rate, fp32). ``rates``: default :func:`rates_for_estimate`'s."""
-    from ocean_bench.config import MODEL_FREE
+    from ocean_bench.config import MODEL_FREE, base_algo
+    from ocean_bench.rollout import strategy_class
     from ocean_bench.train import resolved_settings
 
     rates = rates if rates is not None else rates_for_estimate(device, population)[0]
@@ -228,13 +229,14 @@ def estimate_seconds(spec: RunSpec, population: int = 1, device: str = "cpu",
         return spec.total_steps / rates[f"{spec.agent.algo}_steps_per_s"] / population
     settings = resolved_settings(spec)
     bf16 = "_bf16" if spec.agent.precision == "bf16" else ""
-    step_rate = rates[f"combo{bf16}_steps_per_s" if spec.agent.algo == "combo" else f"sac{bf16}_steps_per_s"]
+    algo = base_algo(spec.agent.algo)  # an agent plugin: the rate of the algorithm it is ``like``
+    step_rate = rates[f"combo{bf16}_steps_per_s" if algo == "combo" else f"sac{bf16}_steps_per_s"]
     seconds = spec.total_steps / step_rate / population
-    if spec.agent.algo == "rambo":
+    if algo == "rambo":
         dyn_rate = rates["dynamics_bf16_steps_per_s" if spec.dynamics.precision == "bf16" else "dynamics_steps_per_s"]
         seconds += spec.total_steps / spec.agent.adv_update_freq * spec.agent.adv_steps / dyn_rate
     refills = spec.total_steps / settings["rollout_freq"]
-    rows_per_state = spec.rollout.n + 1 if spec.rollout.strategy == "ocean" else 1
+    rows_per_state = strategy_class(spec.rollout.strategy).rows_per_state(spec.rollout)
     rows = refills * spec.agent.rollout_batch_size * settings["rollout_length"] * rows_per_state
     row_rate = rates["model_rows_bf16_per_s" if spec.rollout.model_precision == "bf16" else "model_rows_per_s"]
     return seconds + rows / row_rate

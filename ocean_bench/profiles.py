@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from ocean_bench import OceanBenchError
-from ocean_bench.config import MODEL_AGENT_FIELDS, MODEL_FREE, RunSpec, override
+from ocean_bench.config import MODEL_AGENT_FIELDS, MODEL_FREE, RunSpec, base_algo, override
 
 #: per profile: overrides of RunSpec fields, and of its data / dynamics / agent parts
 PROFILES: dict[str, dict[str, dict]] = {
@@ -63,7 +63,7 @@ def apply_profile(spec: RunSpec, profile: str) -> RunSpec:
     if profile not in PROFILES:
         raise OceanBenchError(f"unknown profile {profile!r}; valid: {', '.join(PROFILES)}")
     p = PROFILES[profile]
-    run = {k: (v[spec.agent.algo] if isinstance(v, dict) else v) for k, v in p["run"].items()}
+    run = {k: (v[base_algo(spec.agent.algo)] if isinstance(v, dict) else v) for k, v in p["run"].items()}
     agent = {k: v for k, v in p["agent"].items() if spec.agent.algo not in MODEL_FREE or k not in MODEL_AGENT_FIELDS}
     return replace(
         spec,

@@ -36,6 +36,7 @@ from ocean_bench.config import (
     CQL_WEIGHT,
     MODEL_FREE,
     RunSpec,
+    base_algo,
     population_key,
     resolve_agent,
     resolve_dynamics,
@@ -92,13 +93,14 @@ def resolved_settings(spec: RunSpec) -> dict:
     settings = {"hparams_from": hp.source_task, **{k: getattr(a, k) for k in AGENT_RESOLVED}}
     dyn = resolve_dynamics(spec.dynamics, a.algo)
     settings["dynamics"] = {k: getattr(dyn, k) for k in ("lr", "holdout_ratio", "logvar_loss_coef", "patience")}
-    if a.algo == "mopo":
+    algo = base_algo(a.algo)  # an agent plugin takes the per-task values of the algorithm it is ``like``
+    if algo == "mopo":
         settings["rollout_length"] = a.rollout_length if a.rollout_length is not None else hp.mopo_rollout_length
         settings["penalty_coef"] = a.penalty_coef if a.penalty_coef is not None else hp.mopo_penalty_coef
-    if a.algo == "combo":
+    if algo == "combo":
         settings["rollout_length"] = a.rollout_length if a.rollout_length is not None else hp.combo_rollout_length
         settings["cql_weight"] = a.cql_weight if a.cql_weight is not None else hp.combo_cql_weight
-    if a.algo == "rambo":
+    if algo == "rambo":
         settings["rollout_length"] = a.rollout_length if a.rollout_length is not None else hp.rambo_rollout_length
         settings["adv_weight"] = a.adv_weight if a.adv_weight is not None else hp.rambo_adv_weight
     return settings
@@ -129,10 +131,27 @@ def base_manifest(spec: RunSpec, previous: dict | None = None) -> dict:
     man = {"run_id": spec.run_id, "suite": spec.suite, "config": spec.to_dict(), "config_hash": spec.config_hash,
            "versions": versions(), "git_sha": git_sha(), "host": socket.gethostname(), "status": "running",
            "error": None, "started": time.time(), "record": compute_record(spec.device)}
+    if used := plugin_record(spec):
+        man["plugins"] = used
     if previous and previous.get("record"):
         man["previous_record"] = previous["record"]
         man["previous_population"] = previous.get("population")
     return man
+
+
+def plugin_record(spec: RunSpec) -> dict:
+    """The plugins a run uses, kind -> name, distribution, version, parameters and the sha256 of the
+    plugin module's source (:func:`ocean_bench.plugins.source_digest`); {} for a built-in run."""
+    from ocean_bench import plugins
+    from ocean_bench.config import find_plugin
+
+    out = {}
+    for kind, cfg, name in (("rollout", spec.rollout, spec.rollout.strategy), ("agent", spec.agent, spec.agent.algo)):
+        if cfg.plugin:
+            p = find_plugin(kind, name)
+            out[kind] = {"name": name, "dist": p.dist, "version": p.version, "params": dict(cfg.params),
+                         "source_sha256": plugins.source_digest(plugins.load(p))}
+    return out
 
 
 def checkpoint_path(root: Path, spec: RunSpec) -> Path:
@@ -149,7 +168,7 @@ def max_population(spec: RunSpec) -> int:
     changes the dynamics model of one seed) and for seeds with their own dynamics model
     (``dynamics.share_across_seeds`` false); else as many as whose model buffers fit
     ``POPULATION_MEMORY_BYTES``."""
-    if spec.agent.algo == "rambo" or (spec.agent.algo not in MODEL_FREE and not spec.dynamics.share_across_seeds):
+    if base_algo(spec.agent.algo) == "rambo" or (spec.agent.algo not in MODEL_FREE and not spec.dynamics.share_across_seeds):
         return 1
     if spec.agent.algo in MODEL_FREE:
         return MAX_POPULATION
@@ -548,5 +567,7 @@ def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, d
         "dynamics_holdout_mse": float(np.mean(dyn_record["holdout_mse"])) if dyn_record else math.nan,
         "wall_time_s": wall,
         **{col: record[k] for k, col in COLUMNS.items()},
+        **{f"plugin_{kind}": cfg.plugin for kind, cfg in (("rollout", spec.rollout), ("agent", spec.agent))
+           if cfg.plugin},
     }
 

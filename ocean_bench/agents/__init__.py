@@ -7,14 +7,19 @@ scale), called before training, fresh or resumed; the dict is recorded with the 
 
 from __future__ import annotations
 
-from ocean_bench import OceanBenchError
-from ocean_bench.config import ALGOS, AgentConfig
+from ocean_bench import OceanBenchError, plugins
+from ocean_bench.config import ALGOS, AgentConfig, find_plugin
 
 
 def make_agent(cfg: AgentConfig, obs_dim: int, act_dim: int, settings: dict, device: str = "cpu",
                seeds: list[int] | tuple[int, ...] = (0,)):
-    """The agent for ``cfg.algo`` (one of ``ALGOS``) for a population of ``seeds`` (one: a single run);
-    ``settings``: the run's resolved per-task values (see :func:`ocean_bench.train.resolved_settings`)."""
+    """The agent for ``cfg.algo`` (one of ``ALGOS``, or an agent plugin) for a population of ``seeds``
+    (one: a single run); ``settings``: the run's resolved per-task values (see
+    :func:`ocean_bench.train.resolved_settings`). A plugin's class is built as
+    ``cls(cfg, obs_dim, act_dim, settings, params, device, seeds)``, ``params`` its ``Params`` instance."""
+    if cfg.algo not in ALGOS and cfg.plugin:
+        cls = plugins.load(find_plugin("agent", cfg.algo))
+        return cls(cfg, obs_dim, act_dim, settings, plugins.make_params(cls, cfg.params), device, seeds)
     if cfg.algo == "mopo":
         from ocean_bench.agents.mopo import MOPO
 

@@ -63,6 +63,9 @@ class RolloutStrategy:
     name = "base"
     #: whether the strategy needs u_max (the max uncertainty over the dataset's (s, a))
     needs_u_max = False
+    #: a plugin's own parameters: a dataclass (every field with a default); ``self.params`` is its
+    #: instance for the run (``cfg.params``), None for a strategy without one
+    Params: type | None = None
 
     def __init__(self, cfg: RolloutConfig, rollout_length: int, penalty_estimator: str = "max_aleatoric"):
         self.cfg = cfg
@@ -71,6 +74,12 @@ class RolloutStrategy:
         self.estimators = tuple(dict.fromkeys((cfg.estimator, penalty_estimator)))
         #: 0-dim (or (P,)) tensor, or a float (a resumed run's); None until :meth:`prepare`
         self.u_max: torch.Tensor | float | None = None
+        self.params = None if self.Params is None else self.Params(**dict(cfg.params))
+
+    @classmethod
+    def rows_per_state(cls, cfg: RolloutConfig) -> int:
+        """Model rows one state costs per rollout step (for ``--dry-run``'s estimate): 1."""
+        return 1
 
     def prepare(self, model, dataset_obs: torch.Tensor, dataset_act: torch.Tensor) -> None:
         """Called after the model is trained (and again whenever the model changes, e.g. RAMBO's

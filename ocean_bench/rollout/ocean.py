@@ -33,6 +33,11 @@ class OceanRollout(RolloutStrategy):
     name = "ocean"
     needs_u_max = True
 
+    @classmethod
+    def rows_per_state(cls, cfg) -> int:
+        """The policy action and n exploration actions: n + 1 model rows per state."""
+        return cfg.n + 1
+
     def select(self, u_explore: torch.Tensor, rng: SeedGenerators) -> torch.Tensor:
         """(P, B, n) uncertainties of the exploration rows -> (P, B) index of the one to store."""
         if self.cfg.selection == "min":

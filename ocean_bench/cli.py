@@ -54,8 +54,9 @@ def _number_or(value: str, word: str, name: str) -> float | str:
 def run_single(
     task: str = typer.Option("hopper-random-v2", help="D4RL task name (e.g. hopper-medium-replay-v2) or Minari "
                                                       "dataset id (e.g. mujoco/hopper/simple-v0)."),
-    algo: str = typer.Option("mopo", help="Base algorithm."),
-    rollout: str = typer.Option("mbpo", help="Rollout strategy: mbpo | ocean | noise | truncation."),
+    algo: str = typer.Option("mopo", help="Base algorithm, or an installed agent plugin (`ocean-bench plugins`)."),
+    rollout: str = typer.Option("mbpo", help="Rollout strategy: mbpo | ocean | noise | truncation, or an "
+                                             "installed rollout plugin (`ocean-bench plugins`)."),
     seed: int = typer.Option(0),
     profile: str = typer.Option("smoke", help="paper | mini | evidence | smoke | ci | test."),
     source: str = typer.Option(None, help="Data source: builtin | d4rl | minari | auto (default: minari for a "
@@ -80,6 +81,10 @@ def run_single(
     penalty_coef: float = typer.Option(None, help="Override the per-task MOPO penalty coefficient."),
     results: Path = typer.Option(Path("results"), help="Results root."),
     device: str = typer.Option("cpu"),
+    rollout_param: list[str] = typer.Option(None, metavar="KEY=VALUE", help="A parameter of the rollout "
+                                            "plugin (repeatable), e.g. quantile=0.3."),
+    agent_param: list[str] = typer.Option(None, metavar="KEY=VALUE", help="A parameter of the agent plugin "
+                                          "(repeatable)."),
 ) -> None:
     """Train one run and write results/<suite>/runs/<run_id>.parquet."""
     from ocean_bench.config import AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec, override
@@ -96,8 +101,10 @@ def run_single(
             data=DataSpec(task=task, source=source),
             dynamics=DynamicsConfig(precision=dynamics_precision),
             agent=AgentConfig(algo=algo, rollout_length=rollout_length, penalty_coef=penalty_coef,
-                              precision=agent_precision),
-            rollout=RolloutConfig(strategy=rollout, n=n, delta=_number_or(delta, "random", "delta"),
+                              precision=agent_precision,
+                              params=plugin_params("agent", algo, agent_param or [])),
+            rollout=RolloutConfig(strategy=rollout, params=plugin_params("rollout", rollout, rollout_param or []),
+                                  n=n, delta=_number_or(delta, "random", "delta"),
                                   u_T=_number_or(u_t, "mean", "u-t"), selection=selection, estimator=estimator,
                                   lam=lam, model_precision=model_precision, noise_centre=noise_centre,
                                   uncertainty_scope=uncertainty_scope),
@@ -130,6 +137,28 @@ def run_single(
         f"done {spec.run_id}: normalized score {last.normalized_score_mean:.1f} "
         f"(std {last.normalized_score_std:.1f}, {int(last.eval_episodes)} episodes) after {int(last.step)} steps, "
         f"{last.wall_time_s:.0f}s -> {results / spec.suite / 'runs' / (spec.run_id + '.parquet')}")
+
+
+def plugin_params(kind: str, name: str, items: list[str]) -> tuple:
+    """``--rollout-param`` / ``--agent-param`` ``KEY=VALUE`` items -> (key, value) pairs, each value
+    read as its parameter's type; checked (names, types, ranges) when the config is built."""
+    from ocean_bench import plugins
+    from ocean_bench.config import ALGOS, ROLLOUTS, find_plugin
+
+    if not items:
+        return ()
+    flag = f"--{kind}-param"
+    if name in (ROLLOUTS if kind == "rollout" else ALGOS):
+        raise OceanBenchError(f"{flag}: {kind} {name!r} is built in and takes no plugin parameters")
+    cls = plugins.load(find_plugin(kind, name))
+    hints = plugins.param_hints(cls) if plugins.param_fields(cls) else {}
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise OceanBenchError(f"{flag} expects KEY=VALUE, got {item!r}")
+        out[key] = plugins.parse_value(value, hints[key]) if key in hints else value
+    return tuple(out.items())
 
 
 def check_data(specs) -> None:
@@ -574,6 +603,70 @@ def report(
         _fail(OceanBenchError(f"cannot write the report to {out} ({exc.strerror}: {exc.filename})"))
     for f in files:
         console.print(escape(str(f)), highlight=False, soft_wrap=True)
+
+
+@app.command("plugins")
+def plugins_cmd(
+    check: str = typer.Option(None, metavar="NAME", help="Run the rules every built-in passes (seed p of a "
+                              "population as alone; no host reads in a rollout; a resume gives the same "
+                              "numbers) on plugin NAME, and print which hold."),
+    param: list[str] = typer.Option(None, metavar="KEY=VALUE", help="With --check: a parameter of the plugin "
+                                    "(repeatable; default: its defaults)."),
+) -> None:
+    """The installed plugins (entry points ocean_bench.rollouts and ocean_bench.agents): name, kind,
+    distribution and version, parameters with defaults, and the --check status. A plugin that cannot be
+    used is listed with its error; it fails only the runs that use it."""
+    from rich.table import Table
+
+    from ocean_bench import plugins
+    from ocean_bench.config import ALGOS, ROLLOUTS
+    from ocean_bench.plugin_check import RULES, read_status, run_check
+
+    if check is not None:
+        try:
+            kinds = [k for k in plugins.GROUPS if any(p.name == check for p in plugins.declared(k))]
+            params = plugin_params(kinds[0], check, param or []) if kinds else ()
+            kind, outcome = run_check(check, params)
+        except OceanBenchError as exc:
+            _fail(exc)
+        for rule in RULES:
+            ok = outcome[rule] == "pass"
+            console.print(f"[{'green' if ok else 'red'}]{'holds' if ok else 'fails'}[/] {rule}"
+                          + ("" if ok else escape(f": {outcome[rule][len('fail: '):]}")), highlight=False,
+                          soft_wrap=True)
+        held = sum(v == "pass" for v in outcome.values())
+        console.print(escape(f"{kind} plugin {check}: {held} of {len(RULES)} rules hold"))
+        if held < len(RULES):
+            raise typer.Exit(1)
+        return
+    status = read_status()
+    table = Table(title="ocean-bench plugins")
+    for col in ("name", "kind", "distribution", "parameters (defaults)", "check", "problem"):
+        table.add_column(col)
+    rows = 0
+    for kind in plugins.GROUPS:
+        for p in plugins.declared(kind):
+            rows += 1
+            problem, params, checked = "", "", "not run"
+            try:
+                if plugins.find(kind, p.name, ROLLOUTS if kind == "rollout" else ALGOS) is None:
+                    raise OceanBenchError(f"{kind} plugin {p.name!r} of {p.identity} is named like the built-in "
+                                          f"{kind} {p.name!r} of ocean-bench: the built-in is used; rename it")
+                cls = plugins.load(p)
+                params = ", ".join(f"{k}={v!r}" for k, v in plugins.param_defaults(cls).items()) or "none"
+                rec = status.get(f"{kind}:{p.name}")
+                if rec:
+                    held = sum(v == "pass" for v in rec["rules"].values())
+                    fresh = (rec.get("identity"), rec.get("source_sha256")) == (p.identity,
+                                                                                plugins.source_digest(cls))
+                    checked = f"{held}/{len(rec['rules'])} hold" + ("" if fresh else " (for other code: run again)")
+            except OceanBenchError as exc:
+                problem = str(exc)
+            table.add_row(escape(p.name), kind, escape(p.identity), escape(params), checked, escape(problem))
+    if not rows:
+        console.print("no plugins installed (entry-point groups: " + ", ".join(plugins.GROUPS.values()) + ")")
+        return
+    console.print(table)
 
 
 #: the largest ``bench --population`` (its networks are allocated at once)

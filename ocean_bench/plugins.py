@@ -122,7 +122,7 @@ def param_defaults(cls) -> dict:
             for f in param_fields(cls)}
 
 
-def _hints(cls) -> dict:
+def param_hints(cls) -> dict:
     params = cls.Params
     return typing.get_type_hints(params, vars(sys.modules.get(params.__module__, object())))
 
@@ -178,7 +178,7 @@ def resolve_params(plugin: Plugin, given: dict, where: str, check_range) -> tupl
         if key not in fields:
             raise OceanBenchError(f"{where}: unknown parameter {key!r} of {plugin.kind} plugin {plugin.name!r}; "
                                   f"allowed: {', '.join(fields) or 'none (it has no parameters)'}")
-    hints = _hints(cls) if fields else {}
+    hints = param_hints(cls) if fields else {}
     out = param_defaults(cls)
     for key, value in given.items():
         if not _type_ok(value, hints[key]):

@@ -22,7 +22,9 @@ A suite file::
     mopo = 3_000_000
 
 Keys are ``section.field`` of :class:`~ocean_bench.config.RunSpec`'s parts (``data``,
-``dynamics``, ``agent``, ``rollout``) or a run-level field; ``task``, ``algo``, ``rollout`` and
+``dynamics``, ``agent``, ``rollout``) or a run-level field; a plugin's parameters are
+``rollout.<plugin>.<param>`` / ``agent.<plugin>.<param>`` (or a table ``[defaults.rollout.<plugin>]``),
+given to the runs whose strategy / algo is that plugin (see docs/plugins.md); ``task``, ``algo``, ``rollout`` and
 ``source`` are short for ``data.task``, ``agent.algo``, ``rollout.strategy``, ``data.source``.
 What a profile decides (steps, evaluation, data size, dynamics epochs, rollout batch) is not set
 in suite files. The same run listed by two blocks runs once.
@@ -37,8 +39,8 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import ocean_bench
-from ocean_bench import OceanBenchError
-from ocean_bench.config import ALGOS, AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec
+from ocean_bench import OceanBenchError, plugins
+from ocean_bench.config import ALGOS, AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec, find_plugin
 from ocean_bench.profiles import PROFILES, apply_profile, profile_keys
 
 SECTIONS = {"data": DataSpec, "dynamics": DynamicsConfig, "agent": AgentConfig, "rollout": RolloutConfig}
@@ -122,6 +124,24 @@ class _Checker:
     def fail(self, where: str, msg: str) -> typing.NoReturn:
         raise OceanBenchError(f"suite file {self.path}: {where}: {msg}")
 
+    def plugin_param(self, where: str, section: str, name: str) -> tuple[str, str]:
+        """``rollout.<plugin>.<param>``: the plugin must be installed and declare the parameter (its
+        type and range are checked when the runs are built)."""
+        plugin, param = name.split(".", 1)
+        kind = "rollout" if section == "rollout" else "agent"
+        if section not in ("rollout", "agent"):
+            self.fail(where, f"unknown key {section}.{name!r}; plugin parameters go under rollout.<plugin> "
+                             "or agent.<plugin>")
+        try:
+            p = find_plugin(kind, plugin)
+            known = [f.name for f in plugins.param_fields(plugins.load(p))]
+        except OceanBenchError as exc:
+            self.fail(where, str(exc))
+        if param not in known:
+            self.fail(where, f"unknown parameter {param!r} of {kind} plugin {plugin!r}; allowed: "
+                             f"{', '.join(known) or 'none (it has no parameters)'}")
+        return section, f"{plugin}.{param}"
+
     def resolve(self, where: str, key: str) -> tuple[str | None, str]:
         key = ALIASES.get(key, key)
         if key in profile_keys():
@@ -130,6 +150,11 @@ class _Checker:
             section, name = key.split(".", 1)
             if section not in SECTIONS:
                 self.fail(where, f"unknown section {section!r}; allowed: {', '.join(SECTIONS)}")
+            if "." in name:
+                return self.plugin_param(where, section, name)
+            if name in ("params", "plugin") and section in ("rollout", "agent"):
+                self.fail(where, f"{key!r} is set from the installed plugin; give a plugin's parameters as "
+                                 f"{section}.<plugin>.<param> or a [defaults.{section}.<plugin>] table")
             allowed = [f.name for f in fields(SECTIONS[section])]
             if name not in allowed:
                 self.fail(where, f"unknown key {key!r}; allowed in {section}: {', '.join(allowed)}")
@@ -140,6 +165,8 @@ class _Checker:
         return None, key
 
     def value(self, where: str, section: str | None, name: str, value):
+        if "." in name:  # a plugin's parameter: checked against its Params when the run is built
+            return value
         hint = _field_types(section, name)
         if not _type_ok(value, hint):
             self.fail(where, f"{value!r} has the wrong type; expected {_type_name(hint)}")
@@ -162,8 +189,8 @@ def _flatten(table: dict, prefix: str = "") -> dict:
     out = {}
     for k, v in table.items():
         key = f"{prefix}{k}"
-        if isinstance(v, dict) and not prefix and k in SECTIONS:
-            out.update(_flatten(v, f"{key}."))
+        if isinstance(v, dict) and ((not prefix and k in SECTIONS) or prefix in ("rollout.", "agent.")):
+            out.update(_flatten(v, f"{key}."))  # [rollout.<plugin>]: the plugin's parameters
         else:
             out[key] = v
     return out
@@ -173,8 +200,16 @@ def _build(settings: dict[tuple[str | None, str], object], seed: int, suite: str
            paper_steps: dict[str, int]) -> RunSpec:
     parts = {s: {} for s in SECTIONS}
     run = {}
+    given: dict[tuple[str, str], dict] = {}  # (section, plugin) -> its parameters
     for (section, name), value in settings.items():
-        (parts[section] if section else run)[name] = value
+        if "." in name:
+            plugin, param = name.split(".", 1)
+            given.setdefault((section, plugin), {})[param] = value
+        else:
+            (parts[section] if section else run)[name] = value
+    for section, key in (("rollout", "strategy"), ("agent", "algo")):
+        if (section, parts[section].get(key)) in given:
+            parts[section]["params"] = tuple(given[(section, parts[section][key])].items())
     spec = RunSpec(**{s: cls(**parts[s]) for s, cls in SECTIONS.items()}, seed=seed, suite=suite, **run)
     spec = apply_profile(spec, profile)
     if profile == "paper" and spec.agent.algo in paper_steps:
@@ -252,7 +287,7 @@ def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] |
         fixed, axes = {}, {}
         for key, value in _flatten(block).items():
             section, name = chk.resolve(f"{where}.{key}", key)
-            hint = _field_types(section, name)
+            hint = _field_types(section, name) if "." not in name else None
             is_axis = isinstance(value, list) and not (typing.get_origin(hint) is tuple and not
                                                        any(isinstance(v, list) for v in value))
             if is_axis:

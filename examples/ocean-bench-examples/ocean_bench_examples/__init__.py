@@ -1,0 +1,1 @@
+"""Example ocean-bench plugins (see docs/plugins.md): a rollout strategy and a base algorithm."""

@@ -197,6 +197,8 @@ def _cell_label(spec) -> str:
     default = RolloutConfig()
     diffs = [f"{k}={getattr(spec.rollout, k)}" for k in ("n", "delta", "u_T", "selection", "estimator", "lam")
              if getattr(spec.rollout, k) != getattr(default, k)]
+    # a plugin's parameters other than its defaults
+    diffs += [part for label in (spec.algo_label, spec.rollout_label) for part in label.split(" ")[1:]]
     return " ".join(diffs)
 
 
@@ -232,7 +234,13 @@ def run_suite(
     """Run every run of a suite that is not done yet (finished runs are skipped, interrupted ones resume,
     damaged ones are moved to <results>/<suite>/_damaged/ and trained again), the seeds of each cell
     grouped into populations."""
-    from ocean_bench.schedule import group_populations, plan_threads, recorded_populations, run_state
+    from ocean_bench.schedule import (
+        group_populations,
+        plan_threads,
+        plugin_warnings,
+        recorded_populations,
+        run_state,
+    )
     from ocean_bench.schedule.local import threads_per_worker
     from ocean_bench.store import check_writable, move_aside
 
@@ -271,7 +279,7 @@ def run_suite(
     # a run that resumes or is trained again keeps its recorded grouping and thread count by default
     pops, regrouped = recorded_populations(results, group_populations(todo, k), explicit=k is not None)
     pop_threads, rethreaded = plan_threads(results, pops, threads, threads_per_worker(workers))
-    for line in regrouped + rethreaded:
+    for line in regrouped + rethreaded + plugin_warnings(results, todo):
         _warn(line)
     console.print(f"suite [bold]{escape(s.name)}[/] ({s.profile} profile): {len(specs)} runs, "
                   f"{len(specs) - len(todo)} already done, {len(todo)} to run on {backend}"
@@ -642,16 +650,14 @@ def plugins_cmd(
     status = read_status()
     table = Table(title="ocean-bench plugins")
     for col in ("name", "kind", "distribution", "parameters (defaults)", "check", "problem"):
-        table.add_column(col)
+        table.add_column(col, overflow="fold")
     rows = 0
     for kind in plugins.GROUPS:
         for p in plugins.declared(kind):
             rows += 1
             problem, params, checked = "", "", "not run"
             try:
-                if plugins.find(kind, p.name, ROLLOUTS if kind == "rollout" else ALGOS) is None:
-                    raise OceanBenchError(f"{kind} plugin {p.name!r} of {p.identity} is named like the built-in "
-                                          f"{kind} {p.name!r} of ocean-bench: the built-in is used; rename it")
+                plugins.find(kind, p.name, ROLLOUTS if kind == "rollout" else ALGOS)  # a duplicate, a built-in's name
                 cls = plugins.load(p)
                 params = ", ".join(f"{k}={v!r}" for k, v in plugins.param_defaults(cls).items()) or "none"
                 rec = status.get(f"{kind}:{p.name}")

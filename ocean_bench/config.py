@@ -212,6 +212,14 @@ def refuse_params(cfg, kind: str, name: str) -> None:
                               f"{dict(cfg.params) or cfg.plugin!r}")
 
 
+def variant_name(kind: str, name: str, params: tuple) -> str:
+    """``name``, followed by the plugin parameters in ``params`` that differ from the plugin's defaults."""
+    if not params:
+        return name
+    defaults = plugins.param_defaults(plugins.load(find_plugin(kind, name)))
+    return " ".join([name, *(f"{k}={v}" for k, v in params if defaults.get(k, object()) != v)])
+
+
 def base_algo(algo: str) -> str:
     """The built-in algorithm whose loop defaults, dynamics and per-task settings ``algo`` takes:
     itself, or an agent plugin's ``like``."""
@@ -538,6 +546,19 @@ class RunSpec:
     def rollout_name(self) -> str:
         """The rollout strategy, or "none" for a model-free algorithm (which rolls nothing out)."""
         return "none" if self.agent.algo in MODEL_FREE else self.rollout.strategy
+
+    @property
+    def algo_label(self) -> str:
+        """The algo as result rows and cells name it: the algo, or an agent plugin with the parameters
+        it sets other than its defaults (``mopo_std coef=1.0``)."""
+        return variant_name("agent", self.agent.algo, self.agent.params)
+
+    @property
+    def rollout_label(self) -> str:
+        """The rollout as result rows and cells name it: :attr:`rollout_name`, or a rollout plugin with
+        the parameters it sets other than its defaults (``cautious quantile=0.3``)."""
+        return self.rollout_name if self.rollout_name == "none" else variant_name(
+            "rollout", self.rollout.strategy, self.rollout.params)
 
     @property
     def run_id(self) -> str:

@@ -74,7 +74,8 @@ def find(kind: str, name: str, builtins: tuple[str, ...]) -> Plugin | None:
     if name in builtins:
         if same:
             raise OceanBenchError(f"{kind} plugin {name!r} of {same[0].identity} is named like the built-in "
-                                  f"{kind} {name!r}; rename its entry point in group {GROUPS[kind]}")
+                                  f"{kind} {name!r} of ocean-bench: the built-in is used; rename its entry "
+                                  f"point in group {GROUPS[kind]}")
         return None
     if len(same) > 1:
         raise OceanBenchError(f"{kind} plugin {name!r} is declared by two distributions ("
@@ -183,8 +184,9 @@ def resolve_params(plugin: Plugin, given: dict, where: str, check_range) -> tupl
     for key, value in given.items():
         if not _type_ok(value, hints[key]):
             raise OceanBenchError(f"{where}.{key}: {value!r} has the wrong type; expected {_type_name(hints[key])}")
-        if isinstance(value, int) and not isinstance(value, bool) and hints[key] is float:
-            value = float(value)
+        if isinstance(value, int) and not isinstance(value, bool) and not (
+                hints[key] is int or int in typing.get_args(hints[key])):
+            value = float(value)  # 1 and 1.0 are one setting (and one run id) where ints are not allowed
         out[key] = value
     for key, value in out.items():
         meta = fields[key].metadata

@@ -55,7 +55,7 @@ def final_scores(results: pd.DataFrame) -> pd.DataFrame:
 def cell_of(spec) -> tuple:
     """The ``CELL`` key of a :class:`~ocean_bench.config.RunSpec`, as its result rows spell it."""
     r = spec.rollout
-    return (spec.data.task, spec.agent.algo, spec.rollout_name, r.n, str(r.delta), str(r.u_T), r.selection,
+    return (spec.data.task, spec.algo_label, spec.rollout_label, r.n, str(r.delta), str(r.u_T), r.selection,
             r.estimator, float(r.lam), spec.profile)
 
 

@@ -550,8 +550,8 @@ def _row(spec: RunSpec, ds, eval_env, step, final, episodes, ev, losses, roll, d
          task, record) -> dict:
     r = spec.rollout
     return {
-        "run_id": spec.run_id, "suite": spec.suite, "task": spec.data.task, "algo": spec.agent.algo,
-        "rollout": spec.rollout_name, "n": r.n, "delta": str(r.delta), "u_T": str(r.u_T), "selection": r.selection,
+        "run_id": spec.run_id, "suite": spec.suite, "task": spec.data.task, "algo": spec.algo_label,
+        "rollout": spec.rollout_label, "n": r.n, "delta": str(r.delta), "u_T": str(r.u_T), "selection": r.selection,
         "estimator": r.estimator, "lam": float(r.lam), "noise_centre": r.noise_centre,
         "uncertainty_scope": r.uncertainty_scope, "seed": spec.seed, "profile": spec.profile,
         "config_hash": spec.config_hash, "data_source": ds.source, "data_fingerprint": ds.fingerprint,

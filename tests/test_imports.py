@@ -41,7 +41,7 @@ LAYERS = (
     ("ocean_bench.data", "ocean_bench.envs", "ocean_bench.evaluate", "ocean_bench.dynamics", "ocean_bench.rollout",
      "ocean_bench.profiles", "ocean_bench.buffer", "ocean_bench.population"),
     ("ocean_bench.agents",),
-    ("ocean_bench.behaviour_policy", "ocean_bench.train"),
+    ("ocean_bench.behaviour_policy", "ocean_bench.train", "ocean_bench.plugin_check"),
     ("ocean_bench.suites", "ocean_bench.estimate", "ocean_bench.schedule", "ocean_bench.report",
      "ocean_bench.regress"),
     ("ocean_bench.cli_data",),

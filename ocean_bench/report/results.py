@@ -91,7 +91,7 @@ def key_of_row(row) -> CellKey:
 
 def key_of_spec(spec) -> CellKey:
     r = spec.rollout
-    return CellKey(spec.data.task, spec.agent.algo, spec.rollout_name, *(norm_value(getattr(r, p)) for p in PARAMS))
+    return CellKey(spec.data.task, spec.algo_label, spec.rollout_label, *(norm_value(getattr(r, p)) for p in PARAMS))
 
 
 @dataclass

@@ -229,6 +229,27 @@ def plan_threads(root: Path, populations: list[list[RunSpec]], requested: int | 
     return out, warnings
 
 
+def plugin_warnings(root: Path, specs: list[RunSpec]) -> list[str]:
+    """A line for each run that resumes or is trained again under other plugin code than its manifest
+    recorded (:func:`ocean_bench.train.plugin_record`: another version, or the same version's source
+    changed, e.g. an editable install edited since), as another library version is warned about."""
+    from ocean_bench.train import plugin_record
+
+    out = []
+    for sp in specs:
+        if not (sp.rollout.plugin or sp.agent.plugin):
+            continue
+        before = (previous_manifest(root, sp.suite, sp.run_id) or {}).get("plugins") or {}
+        for kind, now in plugin_record(sp).items():
+            was = before.get(kind)
+            if was and (was.get("version"), was.get("source_sha256")) != (now["version"], now["source_sha256"]):
+                out.append(f"{sp.run_id} ran under other code of its {kind} plugin {now['name']} before "
+                           f"({was.get('dist')} {was.get('version')}, source {was.get('source_sha256')} -> "
+                           f"{now['version']}, source {now['source_sha256']}): its numbers from here on are "
+                           "another sample")
+    return out
+
+
 def mark_failed(root: Path, spec: RunSpec, error: str) -> None:
     """Say in ``spec``'s manifest that it failed with ``error`` (for a run whose own process could not:
     its worker died, or a companion of its population raised before it was trained)."""

@@ -180,6 +180,22 @@ def _coverage_pair(res: SuiteResults) -> tuple[str, str, pd.Series, pd.Series] |
     return None
 
 
+def _plugin_runs(res: SuiteResults, task: str, seed: int) -> list[pd.Series]:
+    """The runs of ``seed`` on ``task`` with samples whose cell uses a plugin (an algo or a rollout that
+    ocean-bench does not build in), in method order: the coverage figure draws them beside the pair."""
+    from ocean_bench.config import ALGOS, ROLLOUTS
+
+    out = []
+    for key in sorted({k for k in res.runs["key"] if k.task == task}, key=method_sort):
+        if key.algo.split(" ")[0] in ALGOS and key.rollout.split(" ")[0] in (*ROLLOUTS, "none"):
+            continue
+        cell = res.cell(key)
+        rows = cell[cell["seed"] == seed]
+        if len(rows) and res.samples_file(rows.iloc[0]["run_id"]).exists():
+            out.append(rows.iloc[0])
+    return out
+
+
 def pca_fit(states: np.ndarray, k: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """PCA of (N, D) states after standardising each dimension: (mean (D,), scale (D,),
     components (k, D), explained variance ratio (k,))."""
@@ -232,8 +248,10 @@ def coverage(res: SuiteResults, warn=None) -> Plot | None:
     if pair is None:
         return None
     task, algo, rb, ro = pair
+    extras = _plugin_runs(res, task, int(rb["seed"]))
     try:
         sb, so = _samples(res, rb["run_id"]), _samples(res, ro["run_id"])
+        sx = [_samples(res, r["run_id"]) for r in extras]
     except DamagedRun as exc:
         line = f"{exc}; the coverage figure is left out"
         res.notes.append(line)
@@ -248,16 +266,18 @@ def coverage(res: SuiteResults, warn=None) -> Plot | None:
         return ((df.loc[df["kind"] == kind, obs].to_numpy(float) - mu) / scale) @ comps.T
 
     d2, b2, o2 = proj(sb, "dataset"), proj(sb, "model"), proj(so, "model")
-    allp = np.concatenate([d2, b2, o2])
+    x2 = [proj(df, "model") for df in sx]
+    allp = np.concatenate([d2, b2, o2, *x2])
     lo, hi = np.percentile(allp, 0.5, axis=0), np.percentile(allp, 99.5, axis=0)
     pad = 0.05 * (hi - lo)
     region = DensityRegion(d2, lo - pad, hi + pad)
-    fig = Figure(figsize=(10.4, 4.6), layout="constrained")
+    fig = Figure(figsize=(5.2 * (2 + len(extras)), 4.6), layout="constrained")
     label = ALGO_LABELS[algo]
     outside = []
-    for i, (pts, name, color) in enumerate(((b2, f"{label} (mbpo rollouts)", ROLLOUT_COLORS["mbpo"]),
-                                            (o2, f"{label}+OCEAN", ROLLOUT_COLORS["ocean"]))):
-        ax = fig.add_subplot(1, 2, i + 1)
+    panels = [(b2, f"{label} (mbpo rollouts)", ROLLOUT_COLORS["mbpo"]), (o2, f"{label}+OCEAN", ROLLOUT_COLORS["ocean"]),
+              *((pts, r["key"].method(), CYCLE[(3 + i) % len(CYCLE)]) for i, (pts, r) in enumerate(zip(x2, extras)))]
+    for i, (pts, name, color) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), i + 1)
         ax.scatter(d2[:, 0], d2[:, 1], s=3, c="#9a9a9a", alpha=0.35, lw=0, label=f"dataset ({len(d2)})",
                    rasterized=True)
         ax.scatter(pts[:, 0], pts[:, 1], s=3, c=color, alpha=0.5, lw=0, label=f"model buffer ({len(pts)})",
@@ -282,7 +302,10 @@ def coverage(res: SuiteResults, warn=None) -> Plot | None:
                f"(histogram density, 80x80 bins, Gaussian smoothing 1.5 bins); outside the 90% region: "
                f"{100 * outside[0]:.0f}% ({label}) and {100 * outside[1]:.0f}% ({label}+OCEAN) of model states. "
                f"Runs {rb['run_id']} and {ro['run_id']}. "
-               f"{describe(res, [rb['key'], ro['key']])}")
+               + (" Then the plugin methods, same task and seed: " + "; ".join(
+                   f"{r['key'].method()} ({100 * f:.0f}% outside, run {r['run_id']})"
+                   for r, f in zip(extras, outside[2:])) + ". " if extras else "")
+               + f"{describe(res, [rb['key'], ro['key'], *(r['key'] for r in extras)])}")
     return Plot("coverage", "Where rollouts go", fig, caption)
 
 

@@ -330,8 +330,13 @@ def test_a_suite_with_plugins_runs_reports_and_goes_on_past_a_failing_plugin(exa
     res, out_dir = tmp_path / "res", tmp_path / "reports"
     out = runner.invoke(app, ["run", "suite", str(suite), "--results", str(res), "--threads", "1"])
     assert out.exit_code == 1 and "3 finished, 1 failed" in out.output, out.output
-    status = runner.invoke(app, ["status", str(suite), "--results", str(res)], env={"COLUMNS": "300"})
-    assert "RuntimeError: the strategy broke" in status.output
+    status = runner.invoke(app, ["status", str(suite), "--results", str(res)])
+    assert "3 done, 0 running, 0 interrupted, 1 failed" in status.output, status.output
+    from ocean_bench.store import read_manifest
+    from ocean_bench.suites import load_suite
+
+    (raising,) = [sp for sp in load_suite(str(suite)).specs if sp.rollout.strategy == "raising"]
+    assert read_manifest(res, "plug", raising.run_id)["error"] == "RuntimeError: the strategy broke"
     rep = runner.invoke(app, ["report", "plug", "--results", str(res), "--out", str(out_dir)])
     assert rep.exit_code == 0, rep.output
     text = (out_dir / "plug" / "report.md").read_text()

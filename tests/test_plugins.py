@@ -11,7 +11,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
-from plugin_fixtures import EXAMPLE_ENTRY_POINTS, reset_plugins, use_plugins
+from plugin_fixtures import EXAMPLE_ENTRY_POINTS, EXAMPLES, reset_plugins, use_plugins
 from typer.testing import CliRunner
 
 from ocean_bench import OceanBenchError
@@ -321,24 +321,43 @@ def test_resume_under_other_plugin_code_warns(example, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_suite_with_plugins_runs_reports_and_goes_on_past_a_failing_plugin(example, tmp_path):
-    """MOPO, MOPO+cautious, mopo_std and a raising strategy at the test profile: the raising run fails
-    with its error, the others finish, and the report shows the plugins beside MOPO."""
-    suite = _suite(tmp_path, '[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\n'
-                             'rollout = ["mbpo", "cautious", "raising"]\n'
-                             '[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo_std"\nrollout = "mbpo"\n')
-    res, out_dir = tmp_path / "res", tmp_path / "reports"
-    out = runner.invoke(app, ["run", "suite", str(suite), "--results", str(res), "--threads", "1"])
-    assert out.exit_code == 1 and "3 finished, 1 failed" in out.output, out.output
-    status = runner.invoke(app, ["status", str(suite), "--results", str(res)])
-    assert "3 done, 0 running, 0 interrupted, 1 failed" in status.output, status.output
+def test_a_suite_with_plugins_runs_reports_and_goes_on_past_a_failing_plugin(tmp_path, monkeypatch):
+    """MOPO, MOPO+cautious, mopo_std and a raising strategy at the test profile, trained by worker
+    processes (which find the plugins on sys.path, as an installed package): the raising run fails
+    with its error, the others finish, their rows name the plugins, and the report shows them."""
+    import pandas as pd
+
     from ocean_bench.store import read_manifest
     from ocean_bench.suites import load_suite
 
-    (raising,) = [sp for sp in load_suite(str(suite)).specs if sp.rollout.strategy == "raising"]
-    assert read_manifest(res, "plug", raising.run_id)["error"] == "RuntimeError: the strategy broke"
-    rep = runner.invoke(app, ["report", "plug", "--results", str(res), "--out", str(out_dir)])
-    assert rep.exit_code == 0, rep.output
-    text = (out_dir / "plug" / "report.md").read_text()
-    for method in ("MOPO+cautious", "MOPO_STD"):
-        assert method in text, text
+    # names no installed package uses: the workers see this distribution and any real one side by side
+    use_plugins(monkeypatch, tmp_path / "site", {"fixture-plugins": {
+        "ocean_bench.rollouts": {"fx_cautious": "ocean_bench_examples.cautious:CautiousRollout",
+                                 "fx_raising": "brokenplug:RaisingRollout"},
+        "ocean_bench.agents": {"fx_std": "ocean_bench_examples.std_penalty:StdPenaltyMOPO"}}})
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path / "site"), str(EXAMPLES),
+                                                      os.environ.get("PYTHONPATH", "")]))
+    try:
+        suite = _suite(tmp_path, '[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\n'
+                                 'rollout = ["mbpo", "fx_cautious", "fx_raising"]\n'
+                                 '[[matrix]]\ntask = "hopper-random-v2"\nalgo = "fx_std"\nrollout = "mbpo"\n')
+        res, out_dir = tmp_path / "res", tmp_path / "reports"
+        out = runner.invoke(app, ["run", "suite", str(suite), "--results", str(res), "--threads", "1"])
+        assert out.exit_code == 1 and "3 finished, 1 failed" in out.output, out.output
+        status = runner.invoke(app, ["status", str(suite), "--results", str(res)])
+        assert "3 done, 0 running, 0 interrupted, 1 failed" in status.output, status.output
+        (raising,) = [sp for sp in load_suite(str(suite)).specs if sp.rollout.strategy == "fx_raising"]
+        assert read_manifest(res, "plug", raising.run_id)["error"] == "RuntimeError: the strategy broke"
+        rows = pd.read_parquet(res / "plug" / "runs")
+        by_rollout = rows.groupby(["algo", "rollout"])["plugin_rollout"].first().to_dict()
+        assert by_rollout[("mopo", "fx_cautious")] == "fixture-plugins 1.0"
+        assert pd.isna(by_rollout[("mopo", "mbpo")])
+        assert rows[rows["algo"] == "fx_std"]["plugin_agent"].eq("fixture-plugins 1.0").all()
+        rep = runner.invoke(app, ["report", "plug", "--results", str(res), "--out", str(out_dir)])
+        assert rep.exit_code == 0, rep.output
+        text = (out_dir / "plug" / "report.md").read_text()
+        for method in ("MOPO+fx_cautious", "FX_STD"):
+            assert method in text, text
+    finally:
+        monkeypatch.undo()
+        reset_plugins()

@@ -348,7 +348,7 @@ def test_a_suite_with_plugins_runs_reports_and_goes_on_past_a_failing_plugin(tmp
         assert "3 done, 0 running, 0 interrupted, 1 failed" in status.output, status.output
         (raising,) = [sp for sp in load_suite(str(suite)).specs if sp.rollout.strategy == "fx_raising"]
         assert read_manifest(res, "plug", raising.run_id)["error"] == "RuntimeError: the strategy broke"
-        rows = pd.read_parquet(res / "plug" / "runs")
+        rows = pd.concat([pd.read_parquet(f) for f in sorted((res / "plug" / "runs").glob("*.parquet"))])
         by_rollout = rows.groupby(["algo", "rollout"])["plugin_rollout"].first().to_dict()
         assert by_rollout[("mopo", "fx_cautious")] == "fixture-plugins 1.0"
         assert pd.isna(by_rollout[("mopo", "mbpo")])

@@ -98,7 +98,7 @@ def load(plugin: Plugin):
         obj = importlib.import_module(module)
         for part in attr.split(".") if attr else ():
             obj = getattr(obj, part)
-    except Exception as exc:  # any import-time failure of foreign code is that plugin's alone
+    except (Exception, SystemExit) as exc:  # any import-time failure of foreign code is that plugin's alone
         raise OceanBenchError(f"{what} failed to import: {type(exc).__name__}: {exc}") from None
     base = BASES[plugin.kind]
     if not is_subclass_by_name(obj, base):

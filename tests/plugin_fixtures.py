@@ -88,6 +88,7 @@ class _Isolated:
 def use_plugins(monkeypatch, root: Path, dists: dict[str, dict]) -> None:
     """Make ``dists`` (name -> entry points) the installed plugins, with the example package and the
     ``brokenplug`` module of :data:`BROKEN` importable."""
+    root.mkdir(parents=True, exist_ok=True)
     for name, eps in dists.items():
         write_dist(root, name, "1.0", eps)
     (root / "brokenplug.py").write_text(textwrap.dedent(BROKEN))

@@ -361,3 +361,13 @@ def test_a_suite_with_plugins_runs_reports_and_goes_on_past_a_failing_plugin(tmp
     finally:
         monkeypatch.undo()
         reset_plugins()
+
+
+def test_listing_without_plugins_says_so(tmp_path, monkeypatch):
+    use_plugins(monkeypatch, tmp_path / "site", {})
+    try:
+        out = runner.invoke(app, ["plugins"])
+        assert out.exit_code == 0 and "no plugins installed" in out.output and "ocean_bench.rollouts" in out.output
+    finally:
+        monkeypatch.undo()
+        reset_plugins()

@@ -168,7 +168,8 @@ def max_population(spec: RunSpec) -> int:
     changes the dynamics model of one seed) and for seeds with their own dynamics model
     (``dynamics.share_across_seeds`` false); else as many as whose model buffers fit
     ``POPULATION_MEMORY_BYTES``."""
-    if base_algo(spec.agent.algo) == "rambo" or (spec.agent.algo not in MODEL_FREE and not spec.dynamics.share_across_seeds):
+    own_model = spec.agent.algo not in MODEL_FREE and not spec.dynamics.share_across_seeds
+    if base_algo(spec.agent.algo) == "rambo" or own_model:
         return 1
     if spec.agent.algo in MODEL_FREE:
         return MAX_POPULATION

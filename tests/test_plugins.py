@@ -14,7 +14,6 @@ import pytest
 from plugin_fixtures import EXAMPLE_ENTRY_POINTS, EXAMPLES, reset_plugins, use_plugins
 from typer.testing import CliRunner
 
-from ocean_bench import OceanBenchError
 from ocean_bench.cli import app
 
 runner = CliRunner()
@@ -205,7 +204,8 @@ def test_plugin_parameters_from_suite_tables_and_the_cli(example, tmp_path):
                    ("mopo_std", "mbpo", (), (("coef", 0.5),)), ("mopo_std", "mbpo", (), (("coef", 2.0),))]
     res = tmp_path / "res"
     for args, needles in (
-            (["--rollout", "cautious", "--rollout-param", "quantile=2"], ["rollout.cautious.quantile must be in (0, 1]"]),
+            (["--rollout", "cautious", "--rollout-param", "quantile=2"],
+             ["rollout.cautious.quantile must be in (0, 1]"]),
             (["--rollout", "cautious", "--rollout-param", "q=0.2"], ["unknown parameter 'q'", "allowed: quantile"]),
             (["--rollout", "cautious", "--rollout-param", "quantile"], ["--rollout-param expects KEY=VALUE"]),
             (["--rollout", "ocean", "--rollout-param", "quantile=0.2"], ["rollout 'ocean' is built in"]),
@@ -243,12 +243,13 @@ def test_check_passes_the_agent_example(example):
 
 
 def test_plugins_are_built_with_their_parameters_and_the_loop_takes_their_like(example):
+    from ocean_bench_examples.cautious import CautiousRollout
+    from ocean_bench_examples.std_penalty import StdPenaltyMOPO
+
     from ocean_bench.agents import make_agent
     from ocean_bench.config import AgentConfig, RolloutConfig, RunSpec, resolve_agent, resolve_dynamics
     from ocean_bench.rollout import make_rollout
     from ocean_bench.train import base_manifest, plugin_record, resolved_settings
-    from ocean_bench_examples.cautious import CautiousRollout
-    from ocean_bench_examples.std_penalty import StdPenaltyMOPO
 
     spec = RunSpec(agent=AgentConfig(algo="mopo_std"), rollout=RolloutConfig(strategy="cautious",
                                                                             params=(("quantile", 0.3),)))

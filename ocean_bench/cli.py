@@ -667,7 +667,7 @@ def plugins_cmd(
     from rich.table import Table
 
     from ocean_bench import plugins
-    from ocean_bench.config import ALGOS, ROLLOUTS
+    from ocean_bench.config import ALGOS, ROLLOUTS, check_like
     from ocean_bench.plugin_check import RULES, read_status, run_check
 
     if check is not None:
@@ -699,6 +699,8 @@ def plugins_cmd(
             try:
                 plugins.find(kind, p.name, ROLLOUTS if kind == "rollout" else ALGOS)  # a duplicate, a built-in's name
                 cls = plugins.load(p)
+                if kind == "agent":
+                    check_like(p)
                 params = ", ".join(f"{k}={v!r}" for k, v in plugins.param_defaults(cls).items()) or "none"
                 rec = status.get(f"{kind}:{p.name}")
                 if rec:

@@ -197,12 +197,18 @@ def resolve_plugin(cfg, kind: str, name: str) -> None:
     distribution and version) of a frozen config section whose strategy / algo is plugin ``name``."""
     plugin = find_plugin(kind, name)
     params = plugins.resolve_params(plugin, dict(cfg.params), f"{kind}.{name}", check_range)
-    if kind == "agent" and (like := getattr(plugins.load(plugin), "like", None)) not in MODEL_BASED:
-        raise OceanBenchError(f"agent plugin {name!r} ({plugin.identity}): its class attribute `like` must name "
-                              f"the built-in algorithm whose loop and settings it takes ({', '.join(MODEL_BASED)}), "
-                              f"got {like!r}")
+    if kind == "agent":
+        check_like(plugin)
     object.__setattr__(cfg, "params", params)
     object.__setattr__(cfg, "plugin", plugin.identity)
+
+
+def check_like(plugin: plugins.Plugin) -> None:
+    """One-line error unless agent plugin ``plugin``'s class names in ``like`` a built-in model-based algo."""
+    if (like := getattr(plugins.load(plugin), "like", None)) not in MODEL_BASED:
+        raise OceanBenchError(f"agent plugin {plugin.name!r} ({plugin.identity}): its class attribute `like` must "
+                              f"name the built-in algorithm whose loop and settings it takes "
+                              f"({', '.join(MODEL_BASED)}), got {like!r}")
 
 
 def refuse_params(cfg, kind: str, name: str) -> None:

@@ -53,6 +53,13 @@ class NotAStrategy:
     pass
 
 
+from ocean_bench.agents.mopo import MOPO
+
+
+class NoLikeMOPO(MOPO):
+    """an agent plugin that does not say whose loop and settings it takes."""
+
+
 @dataclasses.dataclass(frozen=True)
 class _Typed:
     k: int = 3

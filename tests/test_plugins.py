@@ -38,7 +38,8 @@ def example(tmp_path, monkeypatch):
                                     "typed": "brokenplug:TypedRollout",
                                     "not_a_strategy": "brokenplug:NotAStrategy",
                                     "fails_import": "failplug:Thing"},
-           "ocean_bench.agents": EXAMPLE_ENTRY_POINTS["ocean_bench.agents"]}
+           "ocean_bench.agents": {**EXAMPLE_ENTRY_POINTS["ocean_bench.agents"], "no_like": "brokenplug:NoLikeMOPO",
+                                  "rollout_as_agent": "ocean_bench_examples.cautious:CautiousRollout"}}
     use_plugins(monkeypatch, tmp_path / "site", {"ocean-bench-examples": eps})
     yield tmp_path
     monkeypatch.undo()
@@ -78,6 +79,14 @@ def test_listing_shows_each_plugin_and_the_broken_ones_with_their_error(example)
     assert "agent" in rows["mopo_std"] and "coef=None" in rows["mopo_std"]
     assert "failed to import: ImportError" in rows["fails_import"]
     assert "not a subclass of ocean_bench.rollout.base.RolloutStrategy" in rows["not_a_strategy"]
+    assert "not a subclass of ocean_bench.agents.sac.SAC" in rows["rollout_as_agent"]
+    assert "`like` must name the built-in algorithm" in rows["no_like"]
+
+
+def test_an_agent_plugin_must_say_which_builtin_it_is_like(example, tmp_path):
+    _one_line_error(runner.invoke(app, ["run", "single", "--algo", "no_like", "--profile", "test",
+                                        "--results", str(tmp_path / "res")]),
+                    ["agent plugin 'no_like'", "`like` must name", "mopo, combo, rambo", "got None"])
 
 
 FIXED_RATES = collections.defaultdict(lambda: 100.0)

@@ -599,8 +599,8 @@ def regress(
         except OceanBenchError as exc:
             _fail(exc)
     modes = {v.mode for v in verdicts}
-    rule = {"exact": "exact: every cell's runs under the baseline's record, so the numbers must be equal",
-            "statistical": f"max({abs_floor}, Welch {1 - alpha:.0%}): runs under another record than the baseline's"}
+    rule = {"exact": "exact where the runs have the baseline's record",
+            "statistical": f"max({abs_floor}, Welch {1 - alpha:.0%})" + (" elsewhere" if len(modes) > 1 else "")}
     table = Table(title=escape(f"regress {s.name} vs {baseline} (tolerance: "
                                + "; ".join(rule[m] for m in sorted(modes)) + ")"))
     # the explored fraction (baseline -> current) only where a cell's rollouts explore

@@ -63,17 +63,21 @@ def main() -> int:
 
     import multiprocessing as mp
 
-    from ocean_bench.schedule import group_populations
+    from pathlib import Path
+
+    from ocean_bench.numerics import environment
+    from ocean_bench.schedule import group_populations, plan_threads
     from ocean_bench.schedule.local import threads_per_worker
     from ocean_bench.suites import load_suite, resolve_sources
 
     specs = resolve_sources(load_suite(args.suite).specs)
     pops = group_populations(specs)  # as `run suite` groups them
     root = args.results or tempfile.mkdtemp(prefix=f"planted-{args.brk}-")
-    threads = threads_per_worker(args.workers)
+    threads, _ = plan_threads(Path(root), pops, None, threads_per_worker(args.workers))  # as `run suite` plans them
     print(f"break {args.brk!r}: {len(specs)} runs of suite {args.suite} -> {root}", flush=True)
-    with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
-        outcomes = pool.map(_run, pops, [root] * len(pops), [args.brk] * len(pops), [threads] * len(pops))
+    # the workers start on the suite's numeric path, as `run suite`'s do (one path per suite here)
+    with environment(specs[0].numerics), ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
+        outcomes = pool.map(_run, pops, [root] * len(pops), [args.brk] * len(pops), threads)
         for i, (run_id, status, err) in enumerate((o for outcome in outcomes for o in outcome), 1):
             print(f"  [{i}/{len(specs)}] {run_id} {status}" + (f": {err}" if err else ""), flush=True)
             if status != "done":

@@ -244,15 +244,23 @@ def suite_blocks() -> list[tuple[str, str]]:
             if "[[matrix]]" in body]
 
 
-def test_every_suite_file_shown_loads(tmp_path):
+def test_every_suite_file_shown_loads(tmp_path, monkeypatch):
+    """With the example package's plugins declared in-process (docs/plugins.md shows their suites), not
+    pip-installed: the default test run does not depend on what is installed."""
+    from plugin_fixtures import EXAMPLE_ENTRY_POINTS, reset_plugins, use_plugins
+
     from ocean_bench.suites import load_suite
 
+    use_plugins(monkeypatch, tmp_path / "site", {"ocean-bench-examples": EXAMPLE_ENTRY_POINTS})
     blocks = suite_blocks()
     assert blocks
-    for i, (doc, body) in enumerate(blocks):
-        path = tmp_path / f"shown{i}.toml"
-        path.write_text(body)
-        assert load_suite(str(path)).specs, f"{doc}: the suite file shown gives no runs"
+    try:
+        for i, (doc, body) in enumerate(blocks):
+            path = tmp_path / f"shown{i}.toml"
+            path.write_text(body)
+            assert load_suite(str(path)).specs, f"{doc}: the suite file shown gives no runs"
+    finally:
+        reset_plugins()  # the plugins' caches must not outlive the declaration
 
 
 def test_the_rambo_upstream_suite_shown_gives_upstream_alpha_lr_and_target_entropy(tmp_path):

@@ -34,17 +34,34 @@ class EnsembleLinear(nn.Module):
         self.weight = nn.Parameter(torch.empty(num_members, in_features, out_features).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.empty(num_members, 1, out_features).uniform_(-bound, bound))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
+    def forward(self, x: torch.Tensor, members: slice | None = None) -> torch.Tensor:
+        """``members``: those members' layers alone (x holds their rows only)."""
+        if members is None:
+            return torch.baddbmm(self.bias, x, self.weight)
+        return torch.baddbmm(self.bias[members], x, self.weight[members])
+
+
+#: rows per member at which a population's batched matmuls compute each seed's slice as the seed
+#: alone does (every member's slice of an fp32 output then starts on a 64-byte boundary)
+SEED_ROW_BLOCK = 16
 
 
 class EnsembleMLP(nn.Module):
     """E MLPs in parallel: (E, B, in) -> (E, B, out). ``activation`` between hidden layers;
-    ``hidden_bf16``: the hidden layers' matmuls in bf16, the output layer in fp32."""
+    ``hidden_bf16``: the hidden layers' matmuls in bf16, the output layer in fp32.
+
+    ``seed_members`` (the E it was built with; :func:`stack_members` keeps it) are the members of one
+    seed. A population of seeds runs seed by seed when B is not a multiple of ``SEED_ROW_BLOCK``: MKL's
+    batched matmul then rounds a seed's rows by where they sit (its slice of the output off a 64-byte
+    boundary; at 2 threads, the split of the work too), so with B = 5 (a 5-episode evaluation) seed
+    p's actions among companions differed from its actions alone in the last bits. Seed by seed, each
+    seed computes exactly what it computes alone; at B a multiple of 16 (the update batches, the
+    rollout batches) the one batched matmul already does."""
 
     def __init__(self, num_members: int, in_dim: int, out_dim: int, hidden: tuple[int, ...],
                  activation: type[nn.Module] = nn.ReLU, hidden_bf16: bool = False) -> None:
         super().__init__()
+        self.seed_members = num_members
         self.hidden_bf16 = hidden_bf16
         dims = (in_dim, *hidden)
         self.hidden = nn.ModuleList(EnsembleLinear(num_members, a, b) for a, b in zip(dims[:-1], dims[1:]))
@@ -52,11 +69,17 @@ class EnsembleMLP(nn.Module):
         self.act = activation()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.out(bf16_matmuls(self._hidden, x, self.hidden_bf16))
+        k = self.seed_members
+        if x.shape[0] > k and x.shape[1] % SEED_ROW_BLOCK:
+            return torch.cat([self._forward(x[i:i + k], slice(i, i + k)) for i in range(0, x.shape[0], k)])
+        return self._forward(x)
 
-    def _hidden(self, x: torch.Tensor) -> torch.Tensor:
+    def _forward(self, x: torch.Tensor, members: slice | None = None) -> torch.Tensor:
+        return self.out(bf16_matmuls(lambda h: self._hidden(h, members), x, self.hidden_bf16), members)
+
+    def _hidden(self, x: torch.Tensor, members: slice | None = None) -> torch.Tensor:
         for layer in self.hidden:
-            x = self.act(layer(x))
+            x = self.act(layer(x, members))
         return x
 
     @property

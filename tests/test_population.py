@@ -16,15 +16,25 @@ def _rows(df: pd.DataFrame) -> pd.DataFrame:
     return df.drop(columns=["wall_time_s"]).reset_index(drop=True)
 
 
+def _assert_same(a: pd.DataFrame, b: pd.DataFrame) -> None:
+    """The rows of two runs, bit for bit (pandas' default would allow a relative 1e-5)."""
+    pd.testing.assert_frame_equal(_rows(a), _rows(b), check_exact=True)
+
+
+def _odd(spec: RunSpec, **kw) -> RunSpec:
+    """``spec`` with 5 final episodes (an evaluation batch that is no multiple of 16 rows)."""
+    return RunSpec(**{**spec.__dict__, "final_eval_episodes": 5, **kw})
+
+
 @pytest.mark.slow
 def test_a_seed_trained_in_a_population_equals_the_seed_trained_alone(tmp_path):
     """Seed 3 of a MOPO+OCEAN population of seeds 0..7 (one batched agent, one shared model, one
     batched evaluation) has exactly the rows of seed 3 trained alone: its own random streams, its own
     slice of every batched computation. Run ids and files are per seed."""
-    specs = [tiny_spec("ocean", seed=s) for s in range(8)]
+    specs = [_odd(tiny_spec("ocean", seed=s)) for s in range(8)]
     pop = run_population(specs, tmp_path / "pop")
-    alone = run(tiny_spec("ocean", seed=3), tmp_path / "alone")
-    pd.testing.assert_frame_equal(_rows(pop[specs[3].run_id]), _rows(alone))
+    alone = run(specs[3], tmp_path / "alone")
+    _assert_same(pop[specs[3].run_id], alone)
     assert len({float(df["normalized_score_mean"].iloc[-1]) for df in pop.values()}) > 1  # seeds differ
     for s in specs:
         man = read_manifest(tmp_path / "pop", s.suite, s.run_id)
@@ -48,7 +58,7 @@ def test_an_interrupted_population_resumes_every_seed_to_identical_numbers(tmp_p
     """Stopped at step 250 (checkpoints at 200), the population reruns from step 200 with every seed's
     rows equal to an uninterrupted population's; a seed's checkpoint is its own, so the seed can also
     resume alone from it."""
-    specs = [RunSpec(**{**tiny_spec("ocean", seed=s).__dict__, "total_steps": 300}) for s in (0, 1, 2)]
+    specs = [_odd(tiny_spec("ocean", seed=s), total_steps=300) for s in (0, 1, 2)]
     full = run_population(specs, tmp_path / "full")
     with pytest.raises(_Interrupt):
         run_population(specs, tmp_path / "cut", _stop_at(250))
@@ -58,11 +68,11 @@ def test_an_interrupted_population_resumes_every_seed_to_identical_numbers(tmp_p
     # seed 2 alone resumes from its own slice of the population's checkpoint
     alone = run(specs[2], tmp_path / "cut")
     assert read_manifest(tmp_path / "cut", specs[2].suite, specs[2].run_id)["resumed_from_step"] == 200
-    pd.testing.assert_frame_equal(_rows(alone), _rows(full[specs[2].run_id]))
+    _assert_same(alone, full[specs[2].run_id])
     resumed = run_population(specs[:2], tmp_path / "cut")
     for s in specs[:2]:
         assert read_manifest(tmp_path / "cut", s.suite, s.run_id)["resumed_from_step"] == 200
-        pd.testing.assert_frame_equal(_rows(resumed[s.run_id]), _rows(full[s.run_id]))
+        _assert_same(resumed[s.run_id], full[s.run_id])
         assert not (tmp_path / "cut" / s.suite / "_checkpoints" / f"{s.run_id}.pt").exists()
 
 
@@ -71,8 +81,7 @@ def test_a_damaged_checkpoint_restarts_only_its_own_seed(tmp_path, capsys):
     """Stopped at step 150 (checkpoints at 100), then seed 1's checkpoint cut short: seeds 0 and 2 resume
     from step 100, seed 1 trains again from step 0, and every seed's rows equal an uninterrupted
     population's (issue 32: the valid checkpoints were thrown away and every seed restarted)."""
-    specs = [RunSpec(**{**tiny_spec("mbpo", seed=s).__dict__, "total_steps": 200,
-                        "checkpoint_every": 100}) for s in (0, 1, 2)]
+    specs = [_odd(tiny_spec("mbpo", seed=s), total_steps=200, checkpoint_every=100) for s in (0, 1, 2)]
     full = run_population(specs, tmp_path / "full")
     with pytest.raises(_Interrupt):
         run_population(specs, tmp_path / "cut", _stop_at(150))
@@ -83,7 +92,7 @@ def test_a_damaged_checkpoint_restarts_only_its_own_seed(tmp_path, capsys):
     assert f"checkpoint {damaged} is unreadable" in err and "seeds 0, 2 resume from step 100" in err
     for s, start in zip(specs, (100, 0, 100)):
         assert read_manifest(tmp_path / "cut", s.suite, s.run_id)["resumed_from_step"] == start
-        pd.testing.assert_frame_equal(_rows(resumed[s.run_id]), _rows(full[s.run_id]))
+        _assert_same(resumed[s.run_id], full[s.run_id])
 
 
 @pytest.mark.slow
@@ -107,7 +116,7 @@ def test_a_diverging_seed_fails_alone_and_its_companions_finish_unchanged(tmp_pa
     man = read_manifest(tmp_path / "bad", specs[1].suite, specs[1].run_id)
     assert man["status"] == "failed" and "non-finite" in man["error"]
     for s in (specs[0], specs[2]):
-        pd.testing.assert_frame_equal(_rows(out[s.run_id]), _rows(clean[s.run_id]))
+        _assert_same(out[s.run_id], clean[s.run_id])
     assert specs[1].run_id not in set(pd.read_parquet(tmp_path / "bad")["run_id"])
 
 

@@ -177,6 +177,41 @@ def test_a_seed_in_a_population_equals_the_seed_alone(algo, precision):
     assert torch.equal(pop.act(obs)[3:4], alone.act(obs[3:4]))
 
 
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("P", [2, 8])
+def test_a_seed_acts_and_values_in_a_population_as_alone_at_any_batch_size(P, precision):
+    """At hopper's sizes (11 observations, 3 actions, 256 x 256) and every batch size, seed p's
+    deterministic actions and Q-values in a population of P are those of seed p alone, bit for bit. The
+    batch of an evaluation is its episode count: with 5 final episodes (the ``test`` and ``ci``
+    profiles) MKL's batched matmul rounded seed 1's output layer differently among companions (its
+    slice started off a 64-byte boundary), and the final score differed in the 8th digit."""
+    cfg = AgentConfig(algo="mopo", precision=precision)
+    pop, alone = MOPO(cfg, 11, 3, 1.0, seeds=list(range(P))), MOPO(cfg, 11, 3, 1.0, seeds=[P - 1])
+    torch.manual_seed(0)
+    for rows in [*range(1, 18), 100, 101, 255, 1001]:
+        obs, act = torch.randn(P, rows, 11), torch.rand(P, rows, 3) * 2 - 1
+        with torch.no_grad():
+            assert torch.equal(pop.act(obs)[P - 1:], alone.act(obs[P - 1:])), rows
+            assert torch.equal(pop.critic(obs, act)[P - 1:], alone.critic(obs[P - 1:], act[P - 1:])), rows
+
+
+def test_a_seed_updates_in_a_population_as_alone_at_an_odd_batch_size():
+    """An update batch of 37 rows (not a multiple of 16) runs the networks seed by seed: losses and
+    state of seed 2 among 4 are still those of seed 2 alone, forward and backward."""
+    from ocean_bench.population import member_state
+
+    cfg = AgentConfig(algo="mopo", hidden=(64, 64))
+    pop, alone = MOPO(cfg, 11, 3, 1.0, seeds=[0, 1, 2, 3]), MOPO(cfg, 11, 3, 1.0, seeds=[2])
+    torch.manual_seed(0)
+    for step in range(1, 6):
+        batch = _batch(37, 11, 3, P=4)
+        pop.set_step(step, 5)
+        alone.set_step(step, 5)
+        lp, la = pop.update(batch), alone.update({k: v[2:3] for k, v in batch.items()})
+        assert all(torch.equal(lp[k][2:3], la[k]) for k in la), step
+    assert_states_equal(member_state(pop.state_dict(), 2, 4), alone.state_dict())
+
+
 def test_population_members_are_different_seeds_with_their_own_losses():
     """Members start from their own seeds' weights, and a batch that only changes seed 1's rows
     changes only seed 1's losses and parameters."""

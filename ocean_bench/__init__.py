@@ -1,7 +1,7 @@
 """ocean-bench: a reproducibility harness for OCEAN on model-based offline RL.
 
 The root holds what every module may use and imports nothing of the package: the error the CLI
-prints as one line, and atomic file writes."""
+prints as one line, paths checked to stay inside their folder, and atomic file writes."""
 
 from __future__ import annotations
 
@@ -13,6 +13,16 @@ __version__ = "0.1.0"
 
 class OceanBenchError(Exception):
     """An error caused by user input or data; the CLI prints it as one line and exits 2."""
+
+
+def inside(folder: Path, *parts: str) -> Path:
+    """``folder / parts...``, checked to lie under ``folder`` once both are resolved: a name built
+    from an id (``mujoco/../../x-v0``) or a suite that climbs out raises :class:`OceanBenchError`."""
+    folder = Path(folder)
+    path = folder.joinpath(*parts)
+    if not path.resolve().is_relative_to(folder.resolve()) or path.resolve() == folder.resolve():
+        raise OceanBenchError(f"{path}: a path built from {'/'.join(parts)!r} must lie inside {folder}")
+    return path
 
 
 def write_atomic(path: Path, write) -> None:

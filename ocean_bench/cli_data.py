@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 import sys
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, inside
 
 data_app = typer.Typer(help="List, inspect, fetch and generate datasets (D4RL files, Minari datasets, built-in).",
                        no_args_is_help=True)
@@ -270,8 +271,12 @@ def data_fetch(
     own client (the `minari` extra)."""
     from ocean_bench.data.d4rl import d4rl_dir, d4rl_filename
     from ocean_bench.data.fetch import BASE_URL, check_base_url, d4rl_url, fetch_d4rl, fetch_minari
-    from ocean_bench.data.tasks import is_minari_id
+    from ocean_bench.data.tasks import check_task_id, is_minari_id
 
+    try:
+        check_task_id(task)
+    except OceanBenchError as exc:
+        _fail(exc)
     if is_minari_id(task):
         try:
             if base_url is not None:
@@ -324,16 +329,18 @@ def data_export(
     from ocean_bench.data.tasks import MINARI_ID, get_task, minari_root
     from ocean_bench.envs import eval_env_spec
 
+    root, did = None, None
     try:
         if fmt != "minari":
             raise OceanBenchError(f"--format must be minari, got {fmt!r}")
         info = get_task(task)
         if dataset_id is not None and not MINARI_ID.match(dataset_id):
-            raise OceanBenchError(f"--id {dataset_id!r} is not a Minari dataset id (namespace/name-vN)")
+            raise OceanBenchError(f"--id {dataset_id!r} is not a Minari dataset id (namespace/name-vN; no part may "
+                                  "be '.' or '..')")
         root = out if out is not None else minari_root()
         ds = load_dataset(DataSpec(task=task, source=source, size=size, seed=seed), rebuild=True)
         did = dataset_id or default_export_id(task, ds.source)
-        if (root / did).exists():
+        if inside(root, did).exists():
             raise OceanBenchError(f"{root / did} already exists; remove it or choose another --id")
         env = eval_env_spec(task, ds.source, ds.meta.get("env_spec"))
         ref = ds.meta.get("score_reference")
@@ -345,10 +352,15 @@ def data_export(
         data_dir = export_minari(ds, did, root, env.env_id, env.kwargs, (lo, hi), note, author, author_email)
     except OceanBenchError as exc:
         _fail(exc)
+    except KeyboardInterrupt:
+        err_console.print(escape(f"interrupted: nothing was written at {root / did}" if did else
+                                 "interrupted before anything was written"), highlight=False, soft_wrap=True)
+        raise typer.Exit(130) from None
     console.print(escape(f"wrote {did} ({len(ds):,} transitions, fingerprint {ds.fingerprint}, env {env.env_id}, "
                          f"ref scores [{lo:g}, {hi:g}]) -> {data_dir}"), highlight=False, soft_wrap=True)
     if out is not None and root.resolve() != minari_root().resolve():
-        console.print(escape(f"run on it with MINARI_DATASETS_PATH={root} ocean-bench run single --task {did}"),
+        console.print(escape(f"run on it with MINARI_DATASETS_PATH={shlex.quote(str(root))} ocean-bench run single "
+                             f"--task {shlex.quote(did)}"),
                       highlight=False, soft_wrap=True)
 
 

@@ -191,8 +191,9 @@ class DataSpec:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        from ocean_bench.data.tasks import SOURCES, is_minari_id
+        from ocean_bench.data.tasks import SOURCES, check_task_id, is_minari_id
 
+        check_task_id(self.task)
         if self.source not in SOURCES:
             raise OceanBenchError(f"unknown data source {self.source!r}; valid: {', '.join(SOURCES)}")
         if is_minari_id(self.task) and self.source not in ("minari", "auto"):

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ocean_bench import OceanBenchError, write_atomic
+from ocean_bench import OceanBenchError, inside, write_atomic
 
 
 class DamagedRun(OceanBenchError):
@@ -25,11 +25,11 @@ class DamagedRun(OceanBenchError):
 
 
 def run_path(root: Path, suite: str, run_id: str) -> Path:
-    return Path(root) / suite / "runs" / f"{run_id}.parquet"
+    return inside(root, suite, "runs", f"{run_id}.parquet")
 
 
 def manifest_path(root: Path, suite: str, run_id: str) -> Path:
-    return Path(root) / suite / "_manifests" / f"{run_id}.json"
+    return inside(root, suite, "_manifests", f"{run_id}.json")
 
 
 class StoreWriteError(OceanBenchError):
@@ -59,7 +59,7 @@ def write_run(root: Path, suite: str, run_id: str, df: pd.DataFrame) -> Path:
 
 
 def samples_path(root: Path, suite: str, run_id: str) -> Path:
-    return Path(root) / suite / "_samples" / f"{run_id}.parquet"
+    return inside(root, suite, "_samples", f"{run_id}.parquet")
 
 
 def write_samples(root: Path, suite: str, run_id: str, df: pd.DataFrame) -> Path:

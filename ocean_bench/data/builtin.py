@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ocean_bench import OceanBenchError, write_atomic
+from ocean_bench import OceanBenchError, inside, write_atomic
 from ocean_bench.data.dataset import Dataset, cache_dir, read_cache
 from ocean_bench.data.tasks import BUILTIN_KINDS, get_task
 from ocean_bench.locks import file_lock
@@ -73,8 +73,8 @@ def builtin_path(task: str, size: int | None = None, seed: int = 0) -> Path:
             f"built-in dataset {task!r} is not available; built-in kinds: {', '.join(BUILTIN_KINDS)}")
     folder = cache_dir() / "datasets"
     if info.kind == "random":
-        return folder / f"builtin-{task}-n{size or DEFAULT_SIZE}-s{seed}.npz"
-    return folder / f"builtin-{task}-n{size or default_size(task)}-s{seed}-p{policy_key(task)}.npz"
+        return inside(folder, f"builtin-{task}-n{size or DEFAULT_SIZE}-s{seed}.npz")
+    return inside(folder, f"builtin-{task}-n{size or default_size(task)}-s{seed}-p{policy_key(task)}.npz")
 
 
 def builtin_missing(name: str) -> str | None:

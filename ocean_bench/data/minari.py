@@ -39,13 +39,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, inside
 from ocean_bench.data.d4rl import _READ_ERRORS, check_actions, one_line
 from ocean_bench.data.dataset import Dataset
 from ocean_bench.data.summary import DataSummary, episode_returns
 from ocean_bench.data.tasks import (
     MINARI_PUBLISHED,
     TaskInfo,
+    check_task_id,
     get_task,
     is_minari_id,
     minari_root,
@@ -54,6 +55,8 @@ from ocean_bench.data.tasks import (
     score_reference,
 )
 
+#: the folder under a Minari root where ``data export`` writes before moving the dataset to its id
+STAGING_PREFIX = ".ocean-bench-export-"
 MAIN_FILE = "main_data.hdf5"
 METADATA_FILE = "metadata.json"
 EPISODE_KEYS = ("observations", "actions", "rewards", "terminations", "truncations")
@@ -84,7 +87,7 @@ def minari_id(task: str) -> str:
 
 
 def minari_data_dir(task: str) -> Path:
-    return minari_root() / minari_id(task) / "data"
+    return inside(minari_root(), check_task_id(minari_id(task)), "data")
 
 
 def minari_present(task: str) -> bool:
@@ -125,7 +128,8 @@ def local_minari_ids() -> list[str]:
     root = minari_root()
     if not root.is_dir():
         return []
-    return sorted(str(p.parent.parent.relative_to(root)) for p in root.rglob(f"data/{METADATA_FILE}"))
+    ids = (str(p.parent.parent.relative_to(root)) for p in root.rglob(f"data/{METADATA_FILE}"))
+    return sorted(i for i in ids if not i.startswith(STAGING_PREFIX))  # an export being written is no dataset
 
 
 def _episode_groups(f, path: Path, meta: dict) -> list:

@@ -21,15 +21,16 @@ runs on the export, see :func:`ocean_bench.data.tasks.task_hparams`).
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from ocean_bench import OceanBenchError, __version__
+from ocean_bench import OceanBenchError, __version__, inside
 from ocean_bench.data.dataset import Dataset
-from ocean_bench.data.minari import METADATA_FILE, minari_root_set, read_minari
+from ocean_bench.data.minari import METADATA_FILE, STAGING_PREFIX, minari_root_set, read_minari
 from ocean_bench.data.tasks import get_task, is_minari_id
 
 #: Minari's code field: what wrote the data
@@ -71,18 +72,44 @@ def export_minari(ds: Dataset, dataset_id: str, root: Path, env_id: str, env_kwa
     ``env_id``/``env_kwargs``: the env that made the data (env spec and eval env spec);
     ``reference``: (ref_min_score, ref_max_score); ``reference_note`` says where they come from (in
     the description); ``author``/``author_email``: Minari's author fields (None: left out). The
-    export is read back and must have ``ds``'s fingerprint, else it is removed."""
+    export is read back and must have ``ds``'s fingerprint, else it is removed.
+
+    Minari writes under ``<root>/.ocean-bench-export-<pid>/`` and the checked dataset is then moved to
+    its id in one rename: an interrupted or failed export leaves nothing at ``<root>/<dataset_id>``
+    (the staging folder is removed, also on Ctrl-C)."""
     try:
-        import gymnasium as gym
-        import minari
-        from minari.data_collector import EpisodeBuffer
+        import minari  # noqa: F401
     except ImportError:
         raise OceanBenchError("data export --format minari needs the minari package: pip install "
                               "'ocean-bench[minari]'") from None
     root = Path(root)
+    final = inside(root, dataset_id)
+    if final.exists():
+        raise OceanBenchError(f"{final} already exists; remove it or choose another --id")
+    staging = root / f"{STAGING_PREFIX}{os.getpid()}"
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        data_dir = _write(ds, dataset_id, staging, env_id, env_kwargs, reference, reference_note, author,
+                          author_email)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.rename(staging / dataset_id, final)
+        except OSError as exc:
+            raise OceanBenchError(f"cannot move the export into {final} ({exc.strerror}); nothing was written "
+                                  "there") from None
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return final / data_dir.relative_to(staging / dataset_id)
+
+
+def _write(ds: Dataset, dataset_id: str, root: Path, env_id: str, env_kwargs: dict,
+           reference: tuple[float, float], reference_note: str, author: str, author_email: str | None) -> Path:
+    """The export of :func:`export_minari` under ``root`` (its staging folder); returns the ``data/`` folder."""
+    import gymnasium as gym
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
     target = root / dataset_id
-    if target.exists():
-        raise OceanBenchError(f"{target} already exists; remove it or choose another --id")
     ends = episode_ends(ds)
     starts = np.concatenate([[0], ends[:-1] + 1])
     buffers = [EpisodeBuffer(id=k, observations=np.concatenate([ds.observations[a:b + 1],
@@ -109,7 +136,7 @@ def export_minari(ds: Dataset, dataset_id: str, root: Path, env_id: str, env_kwa
                 ref_max_score=float(reference[1]), description=description, data_format="hdf5")
     except (ValueError, TypeError, OSError, gym.error.Error) as exc:
         shutil.rmtree(target, ignore_errors=True)
-        raise OceanBenchError(f"cannot write Minari dataset {dataset_id} under {root}: "
+        raise OceanBenchError(f"cannot write Minari dataset {dataset_id} under {root.parent}: "
                               f"{' '.join(str(exc).split())}") from None
     data_dir = target / "data"
     meta_path = data_dir / METADATA_FILE
@@ -121,5 +148,5 @@ def export_minari(ds: Dataset, dataset_id: str, root: Path, env_id: str, env_kwa
     if back.fingerprint != ds.fingerprint:
         shutil.rmtree(target, ignore_errors=True)
         raise OceanBenchError(f"export of {ds.task} read back with fingerprint {back.fingerprint}, not "
-                              f"{ds.fingerprint}; removed {target}")
+                              f"{ds.fingerprint}; nothing was written at {dataset_id}")
     return data_dir

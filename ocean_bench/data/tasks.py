@@ -21,7 +21,7 @@ from functools import cache
 from importlib import resources
 from pathlib import Path
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, inside
 
 ENVS = ("halfcheetah", "hopper", "walker2d")
 #: where a task's data can come from (``auto``: D4RL if present, else Minari, else built-in)
@@ -33,8 +33,12 @@ BUILTIN_KINDS = DATASET_KINDS
 #: the Minari datasets Farama publishes for the three envs (``mujoco/<env>/<kind>-v0``, Gymnasium v5)
 MINARI_KINDS = ("simple", "medium", "expert")
 MINARI_PUBLISHED = tuple(f"mujoco/{env}/{kind}-v0" for env in ENVS for kind in MINARI_KINDS)
-#: Minari's dataset id rule (``namespace/name-vN``; the namespace may have several parts)
-MINARI_ID = re.compile(r"^[\w:.-]+(?:/[\w:.-]+)*/[\w:.-]+-v\d+$")
+#: Minari's dataset id rule (``namespace/name-vN``; the namespace may have several parts, each of word
+#: characters and ``-``, as Minari's namespaces; the name starts with a word character): no part is
+#: ``.`` or ``..``, so an id names a folder under the Minari root
+MINARI_ID = re.compile(r"^[\w-]+(?:/[\w-]+)*/\w[\w:.-]*-v\d+$")
+#: D4RL's task names (``<env>-<kind>-v2``: word characters joined by ``-``, a version)
+D4RL_NAME = re.compile(r"^\w+(?:-\w+)*-v\d+$")
 #: Gymnasium env names (``Hopper`` of ``Hopper-v5``) -> ocean-bench env
 GYM_NAMES = {"HalfCheetah": "halfcheetah", "Hopper": "hopper", "Walker2d": "walker2d"}
 #: what a score is normalized against: D4RL's constants, or a Minari dataset's own ``ref_min_score``
@@ -94,6 +98,18 @@ def minari_root() -> Path:
     return Path(env).expanduser() if env else Path.home() / ".minari" / "datasets"
 
 
+def check_task_id(name: str) -> str:
+    """``name`` when it is written as a Minari dataset id (:data:`MINARI_ID`) or a D4RL name
+    (:data:`D4RL_NAME`), else :class:`OceanBenchError`; checked before any path is built from it."""
+    if is_minari_id(name) and not MINARI_ID.match(name):
+        raise OceanBenchError(f"task {name!r} is malformed: not a Minari dataset id (namespace/name-vN, e.g. "
+                              f"{MINARI_PUBLISHED[0]}; no part may be '.' or '..')")
+    if not is_minari_id(name) and not D4RL_NAME.match(name):
+        raise OceanBenchError(f"task {name!r} is malformed: not a D4RL name (<env>-<kind>-v2, e.g. hopper-medium-v2) "
+                              f"or a Minari dataset id (namespace/name-vN, e.g. {MINARI_PUBLISHED[0]})")
+    return name
+
+
 def is_minari_id(name: str) -> bool:
     """Whether ``name`` is written as a Minari dataset id (has a ``/``) rather than a D4RL name."""
     return "/" in name
@@ -108,6 +124,7 @@ def _task_info(name: str, env: str, kind: str) -> TaskInfo:
 
 def get_task(name: str) -> TaskInfo:
     """Parse a D4RL task name such as ``hopper-medium-replay-v2``, or a Minari id (module docstring)."""
+    check_task_id(name)
     if is_minari_id(name):
         return _minari_task(name)
     valid = all_task_names()
@@ -158,7 +175,7 @@ def _minari_task(dataset_id: str) -> TaskInfo:
     parts = dataset_id.split("/")
     named = [p for p in parts[:-1] if p in ENVS]
     kind = parts[-1].rsplit("-v", 1)[0]
-    data_dir = minari_root() / dataset_id / "data"
+    data_dir = inside(minari_root(), dataset_id, "data")
     if (data_dir / "metadata.json").exists():
         meta = read_minari_metadata(data_dir)
         spec = recorded_env_spec(meta)
@@ -224,8 +241,10 @@ class TaskHparams:
 def _exported_from(name: str) -> str | None:
     """The task a local Minari dataset was written from by ``ocean-bench data export`` (its metadata's
     ``ocean_bench.task``), or None."""
-    data_dir = minari_root() / name / "data"
-    if not is_minari_id(name) or not (data_dir / "metadata.json").exists():
+    if not is_minari_id(name) or not MINARI_ID.match(name):
+        return None
+    data_dir = inside(minari_root(), name, "data")
+    if not (data_dir / "metadata.json").exists():
         return None
     origin = read_minari_metadata(data_dir).get("ocean_bench")
     return origin.get("task") if isinstance(origin, dict) and isinstance(origin.get("task"), str) else None

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from ocean_bench import OceanBenchError, torch_save_atomic
+from ocean_bench import OceanBenchError, inside, torch_save_atomic
 from ocean_bench.config import DynamicsConfig, drop_unchanged, resolve_dynamics
 from ocean_bench.data.dataset import Dataset, cache_dir, read_cache
 from ocean_bench.dynamics.ensemble import EnsembleDynamics
@@ -172,7 +172,7 @@ def dynamics_cache_key(fingerprint: str, cfg: DynamicsConfig, seed: int) -> str:
 
 def ensemble_path(ds: Dataset, cfg: DynamicsConfig, seed: int) -> Path:
     """The cache file of the ensemble for (dataset fingerprint, cfg, seed)."""
-    return cache_dir() / "dynamics" / f"{ds.task}-{dynamics_cache_key(ds.fingerprint, cfg, seed)}.pt"
+    return inside(cache_dir() / "dynamics", f"{ds.task}-{dynamics_cache_key(ds.fingerprint, cfg, seed)}.pt")
 
 
 def save_ensemble(model: EnsembleDynamics, record: dict, path: Path) -> None:

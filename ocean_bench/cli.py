@@ -558,7 +558,8 @@ def _write_out(path: Path, what: str, write) -> None:
 
 @app.command("report")
 def report(
-    suite: str = typer.Argument(..., help="Suite name (its results are <results>/<suite>/)."),
+    suite: str = typer.Argument(..., help="Suite name (suites/<name>.toml) or a path to a suite file; its results "
+                                          "are <results>/<name>/."),
     results: Path = typer.Option(Path("results"), help="Results root."),
     out: Path = typer.Option(Path("reports"), help="Reports root; files go to <out>/<suite>/."),
     profile: str = typer.Option(None, help="Report only runs of this profile (needed when the store mixes them)."),

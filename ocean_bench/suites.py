@@ -31,6 +31,7 @@ in suite files. The same run listed by two blocks runs once.
 from __future__ import annotations
 
 import itertools
+import re
 import tomllib
 import typing
 from dataclasses import dataclass, fields, replace
@@ -65,17 +66,38 @@ def suite_dirs() -> list[Path]:
     return [Path.cwd() / "suites", repo]
 
 
-def find_suite(name_or_path: str) -> Path:
+#: a suite's name, its file's stem and the folder of its results: word characters, '.' and '-', not
+#: starting with '.'
+SUITE_NAME = re.compile(r"^\w[\w.-]*$")
+
+
+def resolve_suite(name_or_path: str) -> tuple[str, Path | None]:
+    """What every command that names a suite reads: (its name, which is its results folder
+    ``<results>/<name>/``, and its file, None when there is none). A path is an argument that ends in
+    ``.toml`` or names a file (never a folder: a results folder ``smoke`` in the current folder does
+    not hide the suite ``smoke``); its name is the file's stem. A name is looked up as
+    ``<name>.toml`` in :func:`suite_dirs`."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.exists():
-            raise OceanBenchError(f"suite file {p} does not exist")
-        return p
-    for d in suite_dirs():
-        if (d / f"{name_or_path}.toml").exists():
-            return d / f"{name_or_path}.toml"
-    known = sorted({f.stem for d in suite_dirs() if d.is_dir() for f in d.glob("*.toml")})
-    raise OceanBenchError(f"unknown suite {name_or_path!r}; known suites: {', '.join(known) or 'none'}")
+    if p.suffix == ".toml" or p.is_file():
+        if not p.is_file():
+            raise OceanBenchError(f"suite file {p} does not exist" if not p.exists() else f"suite file {p} is not a file")
+        name, path = p.stem, p
+    else:
+        name = name_or_path
+        path = next((d / f"{name}.toml" for d in suite_dirs() if (d / f"{name}.toml").is_file()), None)
+    if not SUITE_NAME.match(name):
+        raise OceanBenchError(f"suite name {name!r} is not allowed: a name from suites/ (word characters, '.' and '-', "
+                              "not starting with '.') or a path to a .toml file")
+    return name, path
+
+
+def find_suite(name_or_path: str) -> Path:
+    """The file of a suite (:func:`resolve_suite`); an unknown name raises with the known ones."""
+    name, path = resolve_suite(name_or_path)
+    if path is None:
+        known = sorted({f.stem for d in suite_dirs() if d.is_dir() for f in d.glob("*.toml")})
+        raise OceanBenchError(f"unknown suite {name_or_path!r}; known suites: {', '.join(known) or 'none'}")
+    return path
 
 
 def _field_types(section: str | None, name: str):

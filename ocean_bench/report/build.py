@@ -46,7 +46,10 @@ def write_report(root: Path, suite: str, out: Path, profile: str | None = None, 
     Raises OceanBenchError for an unknown suite, no results, or mixed profiles without ``profile``.
     The report is written into a folder beside ``out/<suite>/`` and moved into its place when whole: a
     failing report leaves no partial folder, and an earlier report of the suite stays as it was."""
+    from ocean_bench.suites import resolve_suite
+
     res = load_results(root, suite, profile, warn=warn)
+    suite = resolve_suite(suite)[0]
     base = Path(out) / suite
     tmp = base.with_name(f".{suite}.tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)

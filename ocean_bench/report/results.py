@@ -11,6 +11,7 @@ last 10 evaluation rows.
 
 from __future__ import annotations
 
+import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -201,12 +202,15 @@ def reference_label(row) -> str:
 
 
 def load_results(root: Path, suite: str, profile: str | None = None, warn=None) -> SuiteResults:
-    """Read ``<root>/<suite>/runs/*.parquet``. Raises OceanBenchError (one line) when the suite is
+    """Read ``<root>/<suite>/runs/*.parquet`` (``suite``: a name or a path to its file, as
+    :func:`~ocean_bench.suites.resolve_suite` reads it). Raises OceanBenchError (one line) when the suite is
     unknown and has no results, when it has none, or when several profiles are mixed and none is chosen.
     A damaged run file is left out: ``warn(line)`` names it, and so do the report's notes."""
-    from ocean_bench.suites import find_suite
+    from ocean_bench.suites import find_suite, resolve_suite
 
     root = Path(root)
+    arg = suite
+    suite, path = resolve_suite(arg)
     damaged: list[str] = []
     df = read_suite(root, suite, warn=damaged.append)
     for line in damaged:
@@ -214,11 +218,11 @@ def load_results(root: Path, suite: str, profile: str | None = None, warn=None) 
             warn(line)
     if df.empty:
         try:
-            find_suite(suite)
+            find_suite(arg)
         except OceanBenchError as exc:
             raise OceanBenchError(f"{exc} (and no results for it in {root})") from None
-        raise OceanBenchError(f"no results for suite {suite!r} in {root}; run `ocean-bench run suite {suite} "
-                              f"--results {root}` first")
+        raise OceanBenchError(f"no results for suite {suite!r} in {root}; run `ocean-bench run suite "
+                              f"{shlex.quote(arg)} --results {shlex.quote(str(root))}` first")
     profiles = sorted(df["profile"].unique())
     if profile is None:
         if len(profiles) > 1:
@@ -272,7 +276,7 @@ def load_results(root: Path, suite: str, profile: str | None = None, warn=None) 
         if mixed:
             notes.append(f"{key.task} {key.method()}: its runs ran under different records ({describe_mixed(mixed)}); "
                          "a run id's numbers are bit-identical only under one record")
-    expected, description = _expected(suite, profile, notes)
+    expected, description = _expected(str(path) if path is not None else suite, profile, notes)
     return SuiteResults(suite=suite, root=root, profile=profile, runs=runs_df,
                         curves=pd.concat(curves, ignore_index=True), expected=expected,
                         description=description, notes=notes)

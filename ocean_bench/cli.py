@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -132,6 +133,20 @@ def run_single(
         f"{last.wall_time_s:.0f}s -> {results / spec.suite / 'runs' / (spec.run_id + '.parquet')}")
 
 
+#: the most Ray workers and CPUs per task (a cluster's cores are not this machine's)
+MAX_RAY_WORKERS = 4096
+
+
+def check_machine_bounds(backend: str, workers: int, threads: int | None) -> None:
+    """``--workers`` and ``--threads`` in [1, this machine's cores] for the local backend (a run at
+    9999 threads did not finish a 20-second run in 240 s); for Ray, in [1, 4096]."""
+    cores = os.cpu_count() or 1
+    top, what = (cores, "this machine's cores") if backend == "local" else (MAX_RAY_WORKERS, "the Ray bound")
+    for name, value in (("--workers", workers), ("--threads", threads)):
+        if value is not None and not 1 <= value <= top:
+            raise OceanBenchError(f"{name} must be in [1, {top}] ({what}), got {value}")
+
+
 def check_data(specs) -> None:
     """One-line error, before anything is written, when a Minari dataset the specs read is absent or unusable."""
     from ocean_bench.data import check_minari_data
@@ -211,10 +226,7 @@ def run_suite(
         s, specs = _load(suite, profile, seeds, only)
         if backend not in ("local", "ray"):
             raise OceanBenchError(f"unknown backend {backend!r}; valid: local, ray")
-        if workers < 1:
-            raise OceanBenchError(f"--workers must be >= 1, got {workers}")
-        if threads is not None and threads < 1:
-            raise OceanBenchError(f"--threads must be >= 1, got {threads}")
+        check_machine_bounds(backend, workers, threads)
         k = _population_size(population)
         if device is not None:
             specs = [dataclasses.replace(sp, device=device) for sp in specs]
@@ -224,6 +236,10 @@ def run_suite(
         _fail(OceanBenchError(f"suite {s.name}: no run matches --only {' '.join(only or [])}"))
     if dry_run:
         _print_matrix(s, specs, group_populations(specs, k))
+        if backend == "local" and threads is not None and workers * threads > (os.cpu_count() or 1):
+            _warn(f"--workers {workers} x --threads {threads} = {workers * threads} threads on "
+                  f"{os.cpu_count() or 1} cores: the machine is oversubscribed (a step can be many times slower); "
+                  f"use --threads {max(1, (os.cpu_count() or 1) // workers)}")
         return
     states = {sp.run_id: run_state(results, sp) for sp in specs}
     todo = [sp for sp in specs if states[sp.run_id].state != "done"]
@@ -241,7 +257,8 @@ def run_suite(
         _fail(OceanBenchError(f"cannot move a damaged run aside in {results} ({exc.strerror}: {exc.filename})"))
     # a run that resumes or is trained again keeps its recorded grouping and thread count by default
     pops, regrouped = recorded_populations(results, group_populations(todo, k), explicit=k is not None)
-    pop_threads, rethreaded = plan_threads(results, pops, threads, threads_per_worker(workers))
+    pop_threads, rethreaded = plan_threads(results, pops, threads, threads_per_worker(workers),
+                                           max_threads=(os.cpu_count() or 1) if backend == "local" else None)
     for line in regrouped + rethreaded:
         _warn(line)
     console.print(f"suite [bold]{escape(s.name)}[/] ({s.profile} profile): {len(specs)} runs, "

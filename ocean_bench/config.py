@@ -105,21 +105,21 @@ def check_choice(what: str, value, allowed: tuple, none_ok: bool = False) -> Non
 #: is checked element by element; a word (delta "random", u_T "mean") is checked by its section.
 RANGES = {
     # sizes that allocate have an upper bound, named in the error: data.size 5x the largest D4RL set (2M),
-    # rollout.n 100x the paper's 10 (a rollout step holds B x (n + 1) rows)
+    # rollout.n 100x the paper's 10 (a rollout step holds B x (n + 1) rows), network widths 16x the paper's 256
     "data.size": "[1, 10000000]", "data.seed": ">= 0",
-    "dynamics.num_members": ">= 1", "dynamics.num_elites": ">= 1", "dynamics.hidden": ">= 1",
+    "dynamics.num_members": ">= 1", "dynamics.num_elites": ">= 1", "dynamics.hidden": "[1, 4096]",
     "dynamics.weight_decay": ">= 0", "dynamics.lr": "> 0", "dynamics.batch_size": ">= 1",
     "dynamics.holdout_ratio": "(0, 1)", "dynamics.max_holdout": ">= 1", "dynamics.patience": ">= 1",
     "dynamics.max_epochs": ">= 1", "dynamics.logvar_loss_coef": ">= 0",
     "agent.actor_lr": "> 0", "agent.critic_lr": "> 0", "agent.alpha_lr": "> 0", "agent.gamma": "[0, 1]",
-    "agent.tau": "(0, 1]", "agent.batch_size": ">= 1", "agent.hidden": ">= 1", "agent.penalty_coef": ">= 0",
+    "agent.tau": "(0, 1]", "agent.batch_size": ">= 1", "agent.hidden": "[1, 4096]", "agent.penalty_coef": ">= 0",
     "agent.rollout_length": ">= 1", "agent.rollout_freq": ">= 1", "agent.rollout_batch_size": ">= 1",
     "agent.model_retain_rollouts": ">= 1", "agent.real_ratio": "[0, 1]", "agent.cql_weight": ">= 0",
-    "agent.cql_temperature": "> 0", "agent.num_repeat_actions": ">= 1", "agent.combo_critic_hidden": ">= 1",
+    "agent.cql_temperature": "> 0", "agent.num_repeat_actions": ">= 1", "agent.combo_critic_hidden": "[1, 4096]",
     "agent.cql_alpha_lr": "> 0", "agent.adv_weight": ">= 0", "agent.adv_update_freq": ">= 0",
     "agent.adv_steps": ">= 1", "agent.adv_batch_size": ">= 1", "agent.adv_rollout_length": ">= 1",
     "agent.adv_lr": "> 0", "agent.bc_epochs": ">= 0", "agent.bc_batch_size": ">= 1", "agent.bc_lr": "> 0",
-    "agent.squash_eps": ">= 0", "agent.combo_actor_hidden": ">= 1", "agent.policy_freq": ">= 1",
+    "agent.squash_eps": ">= 0", "agent.combo_actor_hidden": "[1, 4096]", "agent.policy_freq": ">= 1",
     "agent.iql_expectile": "(0, 1)",
     "rollout.n": "[1, 1000]", "rollout.delta": "> 0", "rollout.u_T": ">= 0", "rollout.lam": "> 0",
     "seed": ">= 0", "total_steps": ">= 1", "eval_every": ">= 1", "eval_episodes": ">= 1",

@@ -79,8 +79,8 @@ def resolve_suite(name_or_path: str) -> tuple[str, Path | None]:
     ``<name>.toml`` in :func:`suite_dirs`."""
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.is_file():
-        if not p.is_file():
-            raise OceanBenchError(f"suite file {p} " + ("is not a file" if p.exists() else "does not exist"))
+        if not p.exists():
+            raise OceanBenchError(f"suite file {p} does not exist")
         name, path = p.stem, p
     else:
         name = name_or_path

@@ -102,7 +102,7 @@ SUITE_VALUES = [
     ('[defaults.dynamics]\nholdout_ratio = 1.5\n', ["dynamics.holdout_ratio must be in (0, 1)", "1.5"]),
     ('[defaults.dynamics]\nnum_elites = 9\n', ["dynamics.num_elites (9) must be <= dynamics.num_members (7)"]),
     ('[defaults.agent]\ngamma = 2\n', ["agent.gamma must be in [0, 1]", "2"]),
-    ('[defaults.agent]\nhidden = [256, 0]\n', ["agent.hidden must be >= 1", "(256, 0)"]),
+    ('[defaults.agent]\nhidden = [256, 0]\n', ["agent.hidden must be in [1, 4096]", "(256, 0)"]),
     ('[defaults.agent]\nreal_ratio = 1.5\n', ["agent.real_ratio must be in [0, 1]"]),
     ('[defaults.agent]\nhidden = []\n', ["agent.hidden needs at least one value"]),
     ('[defaults.dynamics]\nhidden = [200, 200]\n', ["dynamics.weight_decay has 5 values", "= 3"]),

@@ -197,14 +197,15 @@ def threads_of_runs(populations: list[list[RunSpec]], threads: int | list[int]) 
 
 
 def plan_threads(root: Path, populations: list[list[RunSpec]], requested: int | None,
-                 default: int) -> tuple[list[int], list[str]]:
+                 default: int, max_threads: int | None = None) -> tuple[list[int], list[str]]:
     """The torch threads of each population, and the warning lines to print before any work starts.
 
     A run that resumes or is trained again (it has a previous manifest, :func:`previous_manifest`)
     continues by default with the thread count its manifest recorded, so that its numbers are the ones
     it would have had; an explicit ``requested`` that differs is honoured, with a warning. A previous
     record of another CPU model, device or library version is warned about (that cannot be chosen).
-    A population whose members recorded different thread counts takes its first member's."""
+    A population whose members recorded different thread counts takes its first member's. A recorded
+    count above ``max_threads`` (this machine's cores) is not resumed with: ``default`` is, with a warning."""
     from ocean_bench.record import compute_record, differences
 
     now = compute_record()
@@ -213,6 +214,10 @@ def plan_threads(root: Path, populations: list[list[RunSpec]], requested: int | 
         before = {sp.run_id: (previous_manifest(root, sp.suite, sp.run_id) or {}).get("record") for sp in pop}
         recorded = [r["torch_threads"] for r in before.values() if r and isinstance(r.get("torch_threads"), int)]
         threads = requested if requested is not None else (recorded[0] if recorded else default)
+        if requested is None and max_threads is not None and threads > max_threads:
+            warnings.append(f"{pop[0].run_id} recorded {threads} torch threads, more than this machine's "
+                            f"{max_threads} cores; it continues with {default}")
+            threads = default
         out.append(threads)
         for sp in pop:
             rec = before[sp.run_id]

@@ -610,7 +610,7 @@ def bench(
     from rich.table import Table
 
     from ocean_bench.config import check_range
-    from ocean_bench.estimate import HIGH_LOAD, REFERENCE, keep_rates, load_per_core, measured_rates
+    from ocean_bench.estimate import HIGH_LOAD, REFERENCE, keep_rates, load_per_core, measured_rates, rates_path
 
     try:
         check_range("--seconds", seconds, "> 0")
@@ -629,8 +629,12 @@ def bench(
     load = load_per_core()
     rates = {(d, p): measured_rates(d, seconds, population=p) for d, p in columns}
     load = max(load, load_per_core())
-    for (d, p), r in rates.items():
-        kept = keep_rates(d, p, r, load)
+    kept, not_kept = None, None
+    try:
+        for (d, p), r in rates.items():
+            kept = keep_rates(d, p, r, load)
+    except OSError as exc:  # a folder at the file's place, a read-only cache: the table still counts
+        not_kept = f"{rates_path()} ({exc.strerror or type(exc).__name__})"
     labels = {"sac_steps_per_s": "SAC update, seed-steps/s",
               "sac_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
               "combo_steps_per_s": "COMBO update, seed-steps/s",
@@ -648,8 +652,12 @@ def bench(
         ref = REFERENCE.get(key.replace("_bf16", "")) if "bf16" not in key else None
         table.add_row(label, *cells, f"{ref:,.0f}" if ref else "")
     console.print(table)
-    console.print(escape(f"kept in {kept} for `run suite --dry-run` at {torch.get_num_threads()} torch threads "
-                         f"(load {load:.2f} per core)"), highlight=False)
+    if not_kept:
+        _warn(f"cannot keep these rates in {not_kept}; dry runs measure their own (load {load:.2f} per core)")
+    else:
+        console.print(escape(f"kept in {kept} for `run suite --dry-run` at {torch.get_num_threads()} torch threads "
+                             f"(load {load:.2f} per core; other population sizes are scaled from these)"),
+                      highlight=False)
     if load >= HIGH_LOAD:
         _warn(f"the load was high ({load:.2f} per core): these rates are low; run `ocean-bench bench` again on "
               "an idle machine")

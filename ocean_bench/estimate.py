@@ -161,34 +161,96 @@ def _rates_key(device: str, population: int) -> str:
     return f"{device}|P={population}|threads={torch.get_num_threads()}|{cpu_model()}|torch {torch.__version__}"
 
 
-def _read_kept() -> dict:
-    """The kept rates, {} when there are none or the file cannot be read (it is rewritten by the next bench)."""
+def _read_kept() -> tuple[dict, str | None]:
+    """The kept rates and what is wrong with their file: ({}, None) when there is none, ({}, reason)
+    when it cannot be read or is no JSON object (the next ``bench`` rewrites it)."""
+    path = rates_path()
     try:
-        kept = json.loads(rates_path().read_text())
-    except (OSError, ValueError):
-        return {}
-    return kept if isinstance(kept, dict) else {}
+        kept = json.loads(path.read_text())
+    except FileNotFoundError:
+        return {}, None
+    except OSError as exc:
+        return {}, f"the kept rates file {path} cannot be read ({exc.strerror or type(exc).__name__})"
+    except ValueError:
+        return {}, f"the kept rates file {path} is damaged (not JSON)"
+    if not isinstance(kept, dict):
+        return {}, f"the kept rates file {path} is damaged (a JSON {type(kept).__name__}, not an object)"
+    return kept, None
 
 
 def keep_rates(device: str, population: int, rates: dict[str, float], load: float) -> Path:
-    """Keep ``rates`` (measured now at this thread count, at ``load`` per core) for later dry runs."""
-    kept = _read_kept()
+    """Keep ``rates`` (measured now at this thread count, at ``load`` per core) for later dry runs.
+    Raises OSError when the file cannot be written (a read-only cache, a folder in its place)."""
+    kept = _read_kept()[0]
     kept[_rates_key(device, population)] = {"rates": rates, "measured": time.strftime("%Y-%m-%d %H:%M"),
                                             "torch_threads": torch.get_num_threads(), "load_per_core": load}
     write_atomic(rates_path(), lambda tmp: tmp.write_text(json.dumps(kept, indent=2, sort_keys=True)))
     return rates_path()
 
 
-def kept_rates(device: str, population: int) -> dict | None:
-    """The entry ``bench`` kept for this device, population, thread count, CPU and torch; None if none is
-    kept or it is not a full set of positive rates."""
-    entry = _read_kept().get(_rates_key(device, population))
+def _valid(entry) -> dict | None:
+    """``entry`` with float rates when it is a full set of finite positive rates, else None."""
     try:
         rates = {k: float(v) for k, v in entry["rates"].items()}
         ok = set(RATE_KEYS) <= set(rates) and all(math.isfinite(v) and v > 0 for v in rates.values())
         return {**entry, "rates": rates} if ok else None
     except (TypeError, KeyError, AttributeError, ValueError):
         return None
+
+
+def kept_rates(device: str, population: int) -> dict | None:
+    """The entry ``bench`` kept for this device, population, thread count, CPU and torch; None if none is
+    kept or it is not a full set of positive rates."""
+    return _valid(_read_kept()[0].get(_rates_key(device, population)))
+
+
+def kept_problem(device: str, population: int) -> str | None:
+    """Why no rates are kept for this device and population although a file or an entry is there
+    (damaged file, damaged entry), else None."""
+    kept, problem = _read_kept()
+    if problem:
+        return problem
+    key = _rates_key(device, population)
+    if key in kept and _valid(kept[key]) is None:
+        return f"the entry for P = {population} in the kept rates file {rates_path()} is damaged (not a full set of " \
+               "finite positive rates)"
+    return None
+
+
+def _per_seed(key: str) -> bool:
+    """Whether rate ``key`` counts population updates (seed-steps are it x P) rather than model work."""
+    return key.endswith("_steps_per_s") and not key.startswith("dynamics")
+
+
+def scaled_rates(device: str, population: int) -> tuple[dict[str, float], str] | None:
+    """Rates for ``population`` from those kept for other population sizes (same device, threads, CPU,
+    torch), and a line that says so: seed-step throughput (a rate x P) interpolated linearly in P between
+    the nearest kept sizes below and above, the nearest one's beyond them; model work taken as kept. None
+    when none is kept."""
+    rest = _rates_key(device, 1).split("|", 2)[2]  # threads, CPU, torch
+    kept = {}
+    for key, entry in _read_kept()[0].items():
+        parts = key.split("|", 2)
+        if (len(parts) == 3 and parts[0] == device and parts[2] == rest and parts[1].startswith("P=")
+                and parts[1][2:].isdigit() and _valid(entry) is not None):
+            kept[int(parts[1][2:])] = _valid(entry)
+    if not kept:
+        return None
+    below = max((p for p in kept if p < population), default=None)
+    above = min((p for p in kept if p > population), default=None)
+    lo, hi = below or above, above or below
+    w = 0.0 if lo == hi else (population - lo) / (hi - lo)
+    out = {}
+    for k in RATE_KEYS:
+        a, b = kept[lo]["rates"][k], kept[hi]["rates"][k]
+        if _per_seed(k):
+            out[k] = ((1 - w) * a * lo + w * b * hi) / population
+        else:
+            out[k] = (1 - w) * a + w * b
+    sizes = " and ".join(f"P = {p}" for p in sorted({lo, hi}))
+    how = "interpolated linearly in P" if lo != hi else "taken as the same seed-steps/s"
+    return out, (f"rates scaled from those `ocean-bench bench` kept for {sizes} on {kept[lo]['measured']} "
+                 f"(seed-step throughput {how})")
 
 
 def rates_for_estimate(device: str = "cpu", population: int = 1) -> tuple[dict[str, float], str]:
@@ -198,11 +260,16 @@ def rates_for_estimate(device: str = "cpu", population: int = 1) -> tuple[dict[s
     if entry is not None:
         return entry["rates"], (f"rates kept by `ocean-bench bench` on {entry['measured']} at "
                                 f"{entry['torch_threads']} torch threads, load {entry['load_per_core']:.2f} per core")
+    problem = kept_problem(device, population)
+    scaled = scaled_rates(device, population) if problem is None else None
+    if scaled is not None:
+        return scaled
     before = load_per_core()
     rates = measured_rates(device, population=population)
     load = max(before, load_per_core())
-    line = (f"rates measured now at {torch.get_num_threads()} torch threads (none kept: `ocean-bench bench` on an "
-            "idle machine keeps them)")
+    why = (f"{problem}: ignored; `ocean-bench bench` rewrites it" if problem else
+           "none kept: `ocean-bench bench` on an idle machine keeps them")
+    line = f"rates measured now at {torch.get_num_threads()} torch threads ({why})"
     if load >= HIGH_LOAD:
         line += f"; the load was high ({load:.2f} per core), so the estimate is too high"
     return rates, line

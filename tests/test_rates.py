@@ -1,0 +1,94 @@
+"""Kept rates never crash and never mislead: ``bench`` with a folder or a read-only cache in place of
+its file, a damaged file or entry named as such in a dry run, and rates for a population size that
+``bench`` did not measure scaled from the kept ones, saying so."""
+
+import errno
+import json
+import math
+
+import pytest
+from typer.testing import CliRunner
+
+from ocean_bench import estimate
+from ocean_bench.cli import app
+from ocean_bench.estimate import RATE_KEYS
+
+runner = CliRunner()
+
+
+def _fake(value: float) -> dict:
+    return dict.fromkeys(RATE_KEYS, value)
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path))
+    monkeypatch.setattr(estimate, "measured_rates", lambda device, seconds=0.7, population=1: _fake(10.0 * population))
+    monkeypatch.setattr(estimate, "load_per_core", lambda: 0.1)
+    return tmp_path
+
+
+def _bench_warns(res) -> str:
+    assert res.exit_code == 0, res.output
+    assert "Traceback" not in res.output and "SAC update" in res.output  # the table is printed
+    warnings = [ln for ln in res.output.splitlines() if ln.startswith("warning:")]
+    assert len(warnings) == 1, res.output
+    return " ".join(res.output.split())
+
+
+def test_bench_with_a_folder_in_place_of_its_rates_file_warns_and_prints_the_table(cache):
+    (cache / "rates.json").mkdir()
+    out = _bench_warns(runner.invoke(app, ["bench", "--population", "2"]))
+    assert f"cannot keep these rates in {cache / 'rates.json'}" in out
+
+
+def test_bench_on_a_read_only_cache_warns_and_prints_the_table(cache, monkeypatch):
+    def read_only(path, write):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(estimate, "write_atomic", read_only)
+    out = _bench_warns(runner.invoke(app, ["bench", "--population", "2"]))
+    assert "cannot keep these rates" in out and "Read-only file system" in out
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('{"cpu|P=1', "is damaged (not JSON)"),
+    ("[1, 2]", "is damaged (a JSON list, not an object)"),
+    ("3", "is damaged (a JSON int, not an object)"),
+])
+def test_a_damaged_rates_file_is_named_in_the_dry_run(cache, text, needle):
+    """Before: ignored correctly, but the dry run said "none kept"."""
+    (cache / "rates.json").write_text(text)
+    rates, line = estimate.rates_for_estimate("cpu", 1)
+    assert rates == _fake(10.0) and needle in line and "none kept" not in line, line
+
+
+@pytest.mark.parametrize("value", [0.0, -5.0, math.nan, "fast"])
+def test_a_damaged_entry_is_named_in_the_dry_run(cache, value):
+    key = estimate._rates_key("cpu", 1)
+    (cache / "rates.json").write_text(json.dumps({key: {"rates": {**_fake(100.0), "sac_steps_per_s": value},
+                                                        "measured": "2026-12-24 10:00", "torch_threads": 1,
+                                                        "load_per_core": 0.0}}))
+    rates, line = estimate.rates_for_estimate("cpu", 1)
+    assert rates == _fake(10.0) and "the entry for P = 1" in line and "is damaged" in line, line
+
+
+def test_rates_for_an_unmeasured_population_are_scaled_from_the_kept_ones(cache, monkeypatch):
+    """Before: bench kept P = 1 and 8 only, and the ci suite (P = 3) never used them."""
+    estimate.keep_rates("cpu", 1, _fake(100.0), load=0.0)  # 100 seed-steps/s alone
+    estimate.keep_rates("cpu", 8, _fake(40.0), load=0.0)  # 40 population steps/s = 320 seed-steps/s
+
+    def no_measuring(*a, **k):
+        raise AssertionError("measured though rates are kept")
+
+    monkeypatch.setattr(estimate, "measured_rates", no_measuring)
+    rates, line = estimate.rates_for_estimate("cpu", 3)
+    want = (5 / 7 * 100 + 2 / 7 * 320) / 3  # seed-steps/s linear in P between 1 and 8, per population step
+    assert rates["sac_steps_per_s"] == pytest.approx(want, rel=1e-12)
+    assert rates["model_rows_per_s"] == pytest.approx(5 / 7 * 100 + 2 / 7 * 40, rel=1e-12)  # model work as kept
+    assert "scaled from those `ocean-bench bench` kept for P = 1 and P = 8" in line
+    rates16, line16 = estimate.rates_for_estimate("cpu", 16)  # beyond the largest: its seed-steps/s
+    assert rates16["sac_steps_per_s"] == pytest.approx(320 / 16) and "kept for P = 8" in line16
+    res = runner.invoke(app, ["run", "suite", "ci", "--dry-run"])
+    assert res.exit_code == 0, res.output
+    assert "P = 3: rates scaled from those `ocean-bench bench` kept" in " ".join(res.output.split())

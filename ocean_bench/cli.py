@@ -150,8 +150,10 @@ def check_machine_bounds(backend: str, workers: int, threads: int | None) -> Non
 def check_data(specs) -> None:
     """One-line error, before anything is written, when a Minari dataset the specs read is absent or unusable."""
     from ocean_bench.data import check_minari_data
+    from ocean_bench.data.tasks import get_task
 
     for task in sorted({sp.data.task for sp in specs if sp.data.source == "minari"}):
+        get_task(task)  # an unknown or unsupported id, before its data are looked for
         check_minari_data(task)
 
 
@@ -186,10 +188,10 @@ def _cell_label(spec) -> str:
     return " ".join(diffs)
 
 
-def _load(suite: str, profile: str | None, seeds: str | None, only: list[str] | None):
+def _load(suite: str, profile: str | None, seeds: str | None, only: list[str] | None, reading: bool = False):
     from ocean_bench.suites import filter_specs, load_suite, parse_seeds
 
-    s = load_suite(suite, profile=profile, seeds=parse_seeds(seeds))
+    s = load_suite(suite, profile=profile, seeds=parse_seeds(seeds), reading=reading)
     return s, filter_specs(s.specs, only or [])
 
 
@@ -446,7 +448,7 @@ def status(
     from ocean_bench.schedule import STATES, run_records, run_state
 
     try:
-        s, specs = _load(suite, profile, seeds, only)
+        s, specs = _load(suite, profile, seeds, only, reading=True)
     except OceanBenchError as exc:
         _fail(exc)
     cells: dict[tuple, list] = {}
@@ -506,7 +508,7 @@ def regress(
     try:
         check_range("--abs-floor", abs_floor, ">= 0")
         check_range("--alpha", alpha, "(0, 1)")
-        s, specs = _load(suite, profile, seeds, only)
+        s, specs = _load(suite, profile, seeds, only, reading=True)
         if not specs:
             raise OceanBenchError(f"suite {s.name}: no run matches --only {' '.join(only)}")
         frames, missing, damaged = [], 0, []

@@ -326,7 +326,7 @@ def data_export(
     from ocean_bench.config import DataSpec
     from ocean_bench.data import load_dataset
     from ocean_bench.data.minari_export import default_export_id, export_minari
-    from ocean_bench.data.tasks import MINARI_ID, get_task, minari_root
+    from ocean_bench.data.tasks import MINARI_ID, get_task, is_minari_id, minari_root
     from ocean_bench.envs import eval_env_spec
 
     root, did = None, None
@@ -334,6 +334,9 @@ def data_export(
         if fmt != "minari":
             raise OceanBenchError(f"--format must be minari, got {fmt!r}")
         info = get_task(task)
+        if size is not None and (source in ("d4rl", "minari") or is_minari_id(task)):
+            raise OceanBenchError(f"--size is for built-in data (--source builtin); {task}'s "
+                                  f"{'minari' if is_minari_id(task) else source} dataset is exported whole")
         if dataset_id is not None and not MINARI_ID.match(dataset_id):
             raise OceanBenchError(f"--id {dataset_id!r} is not a Minari dataset id (namespace/name-vN; no part may "
                                   "be '.' or '..')")

@@ -456,9 +456,10 @@ class RunSpec:
         if self.agent.algo in MODEL_FREE and (bad := model_options(self)):
             raise OceanBenchError(f"{self.agent.algo} is model-free (no dynamics model, no rollouts, all-real "
                                   f"batches): it takes no {', '.join(bad)}; those are for {', '.join(MODEL_BASED)}")
-        from ocean_bench.data.tasks import get_task
+        from ocean_bench.data.tasks import get_task, is_minari_id
 
-        get_task(self.data.task)
+        if not is_minari_id(self.data.task):  # a local Minari id is looked up where its data are read,
+            get_task(self.data.task)  # so that a store of runs on it can be read without them
         if self.checkpoint_every is not None and self.checkpoint_every % self.eval_every:
             raise OceanBenchError(f"checkpoint_every ({self.checkpoint_every}) must be a multiple of eval_every "
                                   f"({self.eval_every}): checkpoints are taken right after an evaluation")

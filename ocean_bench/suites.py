@@ -40,6 +40,7 @@ from pathlib import Path
 import ocean_bench
 from ocean_bench import OceanBenchError
 from ocean_bench.config import ALGOS, AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec
+from ocean_bench.data.tasks import is_minari_id
 from ocean_bench.profiles import PROFILES, apply_profile, profile_keys
 
 SECTIONS = {"data": DataSpec, "dynamics": DynamicsConfig, "agent": AgentConfig, "rollout": RolloutConfig}
@@ -136,10 +137,12 @@ def _type_name(hint) -> str:
 
 
 class _Checker:
-    """Validates keys and values, with errors naming the file and the key."""
+    """Validates keys and values, with errors naming the file and the key. ``tasks``: each task is
+    parsed as a run needs it (a local Minari id must be there); False: only its grammar is checked."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, tasks: bool = True) -> None:
         self.path = path
+        self.tasks = tasks
 
     def fail(self, where: str, msg: str) -> typing.NoReturn:
         raise OceanBenchError(f"suite file {self.path}: {where}: {msg}")
@@ -170,10 +173,10 @@ class _Checker:
         if isinstance(value, int) and not isinstance(value, bool) and not _admits_int(hint):
             value = float(value)  # 1 and 1.0 are the same setting (and the same config hash)
         if section == "data" and name == "task":
-            from ocean_bench.data.tasks import get_task
+            from ocean_bench.data.tasks import check_task_id, get_task
 
             try:
-                get_task(value)
+                get_task(value) if self.tasks else check_task_id(value)
             except OceanBenchError as exc:
                 self.fail(where, str(exc))
         return value
@@ -197,6 +200,8 @@ def _build(settings: dict[tuple[str | None, str], object], seed: int, suite: str
     run = {}
     for (section, name), value in settings.items():
         (parts[section] if section else run)[name] = value
+    if "source" not in parts["data"] and is_minari_id(str(parts["data"].get("task", ""))):
+        parts["data"]["source"] = "minari"  # as run single: a Minari id's data come from Minari
     spec = RunSpec(**{s: cls(**parts[s]) for s, cls in SECTIONS.items()}, seed=seed, suite=suite, **run)
     spec = apply_profile(spec, profile)
     if profile == "paper" and spec.agent.algo in paper_steps:
@@ -204,10 +209,13 @@ def _build(settings: dict[tuple[str | None, str], object], seed: int, suite: str
     return spec
 
 
-def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] | None = None) -> Suite:
-    """Parse, validate and expand a suite. Nothing runs; any problem raises one OceanBenchError line."""
+def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] | None = None,
+               reading: bool = False) -> Suite:
+    """Parse, validate and expand a suite. Nothing runs; any problem raises one OceanBenchError line.
+    ``reading``: the suite's store is only read (status, regress, report), which never needs the data:
+    a task's id is checked against the grammar, not looked up under the Minari root."""
     path = find_suite(name_or_path)
-    chk = _Checker(path)
+    chk = _Checker(path, tasks=not reading)
     try:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:

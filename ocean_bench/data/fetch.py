@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import re
+import shlex
 import urllib.error
 import urllib.request
 from collections.abc import Callable
@@ -146,16 +147,19 @@ def fetch_minari(dataset_id: str, dest_root: Path | None = None) -> Path:
     data_dir = root / dataset_id / "data"
     if (data_dir / "metadata.json").exists():
         return data_dir
-    elsewhere = (f"on a machine with network run `pip install minari && minari download {dataset_id}` and copy "
-                 f"its folder ~/.minari/datasets/{dataset_id} to {root / dataset_id}")
+    elsewhere = (f"on a machine with network run `pip install 'minari[hf]' && minari download {dataset_id}` and "
+                 f"copy its folder ~/.minari/datasets/{dataset_id} to {shlex.quote(str(root / dataset_id))}")
     try:
         import minari
     except ImportError:
-        raise OceanBenchError(f"fetching {dataset_id} needs the minari package (pip install 'ocean-bench[minari]'); "
-                              f"or {elsewhere}") from None
+        raise OceanBenchError(f"fetching {dataset_id} needs the minari package (pip install 'ocean-bench[minari]', "
+                              f"which brings 'minari[hf]'); or {elsewhere}") from None
     try:
         with minari_root_set(root):  # minari downloads under its root, read from here
             minari.download_dataset(dataset_id)
+    except ImportError as exc:  # Minari without its hf extra: its datasets are downloaded from Hugging Face
+        raise OceanBenchError(f"fetching {dataset_id} needs Minari's hf extra ({one_line(exc)[:120]}): pip install "
+                              f"'ocean-bench[minari]' (it brings 'minari[hf]'); or {elsewhere}") from None
     except Exception as exc:  # requests, huggingface_hub, OSError, ValueError: all mean "not downloaded"
         raise OceanBenchError(f"cannot download {dataset_id} ({type(exc).__name__}: {one_line(exc)[:200]}); "
                               f"no network? {elsewhere[0].upper()}{elsewhere[1:]}") from None

@@ -104,10 +104,12 @@ def read_metadata(data_dir: Path) -> dict:
     path = data_dir / METADATA_FILE
     if not data_dir.exists():
         did = str(data_dir.parent.relative_to(minari_root())) if data_dir.is_relative_to(minari_root()) else None
-        how = (f"fetch it with `ocean-bench data fetch {did}`" if did in MINARI_PUBLISHED
-               else "download it with minari")
-        raise OceanBenchError(f"{data_dir}: Minari dataset not found; {how} or set MINARI_DATASETS_PATH to the "
-                              f"folder that holds it")
+        if did not in MINARI_PUBLISHED:
+            raise OceanBenchError(f"{data_dir}: Minari dataset not found, and Minari publishes no dataset {did} (it "
+                                  f"publishes {', '.join(MINARI_PUBLISHED)}); write one there with `ocean-bench data "
+                                  "export`, or set MINARI_DATASETS_PATH to the folder that holds it")
+        raise OceanBenchError(f"{data_dir}: Minari dataset not found; fetch it with `ocean-bench data fetch {did}` or "
+                              f"set MINARI_DATASETS_PATH to the folder that holds it")
     meta = read_minari_metadata(data_dir)
     fmt = meta.get("data_format", "hdf5")
     if fmt != "hdf5":

@@ -161,7 +161,7 @@ def _expected(suite: str, profile: str, notes: list[str]) -> tuple[dict[CellKey,
     from ocean_bench.suites import load_suite
 
     try:
-        s = load_suite(suite, profile=profile)
+        s = load_suite(suite, profile=profile, reading=True)
     except OceanBenchError as exc:
         notes.append(f"suite file not usable ({exc}); expected seed counts are those found in the store")
         return {}, ""

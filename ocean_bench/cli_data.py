@@ -148,7 +148,7 @@ def _ref_text(ref: dict | None) -> str:
 def minari_facts(dataset_id: str) -> tuple[dict, list[str]]:
     """What ``data list`` and ``data info`` show of a local Minari dataset ({id, env, steps, episodes,
     ref, eval_env}, each a string) and its problems (warnings, one line each). Never raises."""
-    from ocean_bench.data.minari import env_spec_problem, minari_data_dir, read_metadata
+    from ocean_bench.data.minari import check_layout, env_spec_problem, minari_data_dir, read_metadata
     from ocean_bench.data.tasks import get_task, recorded_env_spec, score_reference
     from ocean_bench.envs import eval_env_spec
 
@@ -175,6 +175,7 @@ def minari_facts(dataset_id: str) -> tuple[dict, list[str]]:
         if spec is None and problem is None:
             problems.append(f"Minari dataset {dataset_id}: metadata.json records no env_spec; runs evaluate on "
                             f"{env.env_id}")
+        check_layout(dataset_id)  # the data file, empty episodes, wrong action sizes: not only the metadata
     except OceanBenchError as exc:
         problems.append(f"{exc}; a run on it is refused")
     return facts, problems

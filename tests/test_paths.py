@@ -6,6 +6,7 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -110,3 +111,37 @@ def test_an_interrupted_export_leaves_nothing_at_its_id_and_says_so(tmp_path, mo
     assert res.exit_code == 0, res.output
     assert (tmp_path / "minari" / "mujoco/hopper/random-builtin-v0" / "data" / "main_data.hdf5").exists()
     assert [p.name for p in (tmp_path / "minari").iterdir()] == ["mujoco"]  # no staging folder left
+
+
+def _zero_step(eps):
+    eps[1] = {k: (v[:1] if k == "observations" else v[:0]) for k, v in eps[1].items()}
+    return eps
+
+
+def _wide_actions(eps):
+    eps[0]["actions"] = np.zeros((len(eps[0]["actions"]), 5), np.float32)
+    return eps
+
+
+@pytest.mark.parametrize("damage, needle", [
+    ("no data file", "main_data.hdf5: missing"),
+    (_zero_step, "episode_1: no steps"),
+    (_wide_actions, "episode_0: shape mismatch: actions has shape"),
+])
+def test_data_list_flags_a_local_dataset_whose_data_are_unusable(tmp_path, monkeypatch, damage, needle):
+    """Before: only metadata problems were warned about; a dataset without its data file, with an
+    empty episode or with actions of the wrong size was listed without a word."""
+    from h5_fixtures import minari_episodes, write_minari
+
+    root = tmp_path / "minari"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    monkeypatch.setenv("COLUMNS", "200")
+    did = "mujoco/hopper/bad-v0"
+    eps = minari_episodes()
+    data = write_minari(root, did, eps if damage == "no data file" else damage(eps))
+    if damage == "no data file":
+        (data / "main_data.hdf5").unlink()
+    res = runner.invoke(app, ["data", "list"])
+    out = " ".join(res.output.split())
+    assert res.exit_code == 0 and did in out, res.output
+    assert needle in out and "a run on it is refused" in out, res.output

@@ -261,6 +261,22 @@ def load_minari(task: str) -> Dataset:
     return read_minari(task)
 
 
+def check_layout(task: str) -> None:
+    """The data file of ``task``'s local dataset is there and every episode has its keys, at least
+    one step and the env's shapes (action size included), read from the HDF5 layout alone (no array
+    is loaded): what ``data list`` checks of each dataset. Raises a one-line OceanBenchError."""
+    info = get_task(task)
+    data_dir = minari_data_dir(task)
+    meta = read_metadata(data_dir)
+    path, f = _open_main(data_dir)
+    with f:
+        try:
+            for g in _episode_groups(f, path, meta):
+                _check_episode(g, path, info)
+        except _READ_ERRORS as exc:
+            raise _bad(path, f"unreadable data (truncated or corrupt HDF5: {exc})") from None
+
+
 def summarize_minari(task: str, data_dir: Path | None = None) -> DataSummary:
     """Transitions and episode returns, reading only rewards/terminations/truncations and the actions
     (refused as a run refuses them)."""

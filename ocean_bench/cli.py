@@ -133,6 +133,43 @@ def run_single(
         f"{last.wall_time_s:.0f}s -> {results / spec.suite / 'runs' / (spec.run_id + '.parquet')}")
 
 
+def data_changed(results: Path, specs) -> list[str]:
+    """One line per task whose done runs (``specs``) on a local D4RL or Minari dataset were trained on
+    data of another fingerprint than the dataset there now (replaced under the same id). A dataset that
+    is not there is not looked for: reading a store never needs the data."""
+    from ocean_bench.config import DataSpec
+    from ocean_bench.data import load_dataset
+    from ocean_bench.data.d4rl import d4rl_path
+    from ocean_bench.data.minari import minari_present
+    from ocean_bench.store import DamagedRun, read_manifest
+
+    by_data: dict[tuple[str, str], list] = {}
+    for sp in specs:
+        if sp.data.source in ("minari", "d4rl"):
+            by_data.setdefault((sp.data.task, sp.data.source), []).append(sp)
+    lines = []
+    for (task, source), group in sorted(by_data.items()):
+        try:
+            if not (minari_present(task) if source == "minari" else d4rl_path(task).exists()):
+                continue
+            now = load_dataset(DataSpec(task=task, source=source)).fingerprint
+        except OceanBenchError:
+            continue  # damaged data: the run that needs them says so
+        old = []
+        for sp in group:
+            try:
+                fp = ((read_manifest(results, sp.suite, sp.run_id) or {}).get("data") or {}).get("fingerprint")
+            except DamagedRun:
+                continue
+            if isinstance(fp, str) and fp != now:
+                old.append(fp)
+        if old:
+            lines.append(f"{len(old)} done run(s) of {task} ({source}) were trained on data of fingerprint "
+                         f"{', '.join(sorted(set(old)))}; the dataset there now has {now}: their numbers are of "
+                         f"the old data (move their files aside to train them on these)")
+    return lines
+
+
 #: the most Ray workers and CPUs per task (a cluster's cores are not this machine's)
 MAX_RAY_WORKERS = 4096
 
@@ -245,6 +282,8 @@ def run_suite(
         return
     states = {sp.run_id: run_state(results, sp) for sp in specs}
     todo = [sp for sp in specs if states[sp.run_id].state != "done"]
+    for line in data_changed(results, [sp for sp in specs if states[sp.run_id].state == "done"]):
+        _warn(line)
     try:
         check_data(todo)
         if todo:  # a store whose runs are all done is only read: it may be read-only
@@ -471,6 +510,9 @@ def status(
                       escape(errors[-1]) if errors else "")
     console.print(table)
     console.print(", ".join(f"{totals[st]} {st}" for st in STATES))
+    done = {r.run_id for states in cells.values() for r in states if r.state == "done"}
+    for line in data_changed(results, [sp for sp in specs if sp.run_id in done]):
+        _warn(line)
     for states in cells.values():  # a done run with a file the report cannot use (its state samples)
         for r in states:
             if r.state == "done" and r.error:

@@ -86,3 +86,39 @@ def test_an_export_hint_with_a_space_in_its_path_can_be_pasted(tmp_path, empty_r
                               "--size", "300", "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert f"MINARI_DATASETS_PATH='{out}' ocean-bench run single" in " ".join(res.output.split())
+
+
+def test_a_done_run_whose_local_dataset_was_replaced_is_flagged(tmp_path, empty_root):
+    """Before: ``run suite`` and ``status`` reported it "done" with no word that the data changed."""
+    import pandas as pd
+    from h5_fixtures import minari_episodes, write_minari
+    from report_fixtures import write_synthetic_run
+
+    from ocean_bench.config import DataSpec
+    from ocean_bench.data import load_dataset
+    from ocean_bench.store import write_manifest, write_run
+    from ocean_bench.suites import load_suite
+
+    did = "mujoco/hopper/tiny-v0"
+    write_minari(empty_root, did, minari_episodes(seed=1))
+    old = load_dataset(DataSpec(task=did, source="minari")).fingerprint
+    p = tmp_path / "m.toml"
+    p.write_text(SUITE.replace(LOCAL, did))
+    (sp,) = load_suite(str(p)).specs
+    res = tmp_path / "res"
+    rid = write_synthetic_run(res, sp.suite, did, "mopo", "mbpo", 0, [1.0, 2.0], profile="test", source="minari")
+    df = pd.read_parquet(res / sp.suite / "runs" / f"{rid}.parquet")
+    (res / sp.suite / "runs" / f"{rid}.parquet").unlink()
+    write_run(res, sp.suite, sp.run_id, df.assign(run_id=sp.run_id, config_hash=sp.config_hash))
+    write_manifest(res, sp.suite, sp.run_id, {"run_id": sp.run_id, "status": "done",
+                                               "data": {"source": "minari", "fingerprint": old}})
+    for args in (["status", str(p)], ["run", "suite", str(p)]):
+        out = runner.invoke(app, [*args, "--results", str(res)])
+        assert out.exit_code == 0 and "warning" not in out.output, out.output
+    write_minari(empty_root, did, minari_episodes(seed=2))  # replaced under the same id
+    new = load_dataset(DataSpec(task=did, source="minari")).fingerprint
+    for args in (["status", str(p)], ["run", "suite", str(p)]):
+        out = runner.invoke(app, [*args, "--results", str(res)])
+        text = " ".join(out.output.split())
+        assert out.exit_code == 0 and f"trained on data of fingerprint {old}" in text, out.output
+        assert f"the dataset there now has {new}" in text

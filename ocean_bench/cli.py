@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -312,7 +313,7 @@ def run_suite(
     skipped = [rid for rid, st in outcome.items() if st == "skipped"]
     console.print(escape(f"suite {s.name}: {len(outcome) - len(failed) - len(skipped)} finished, {len(failed)} failed"
                          + (f", {len(skipped)} skipped (another process has them)" if skipped else "")
-                         + (f"; see `ocean-bench status {suite}`" if failed else "")))
+                         + (f"; see `ocean-bench status {shlex.quote(suite)}`" if failed else "")))
     if failed:
         raise typer.Exit(1)
 
@@ -604,7 +605,8 @@ def regress(
     console.print(f"{len(verdicts) - len(bad)} of {len(verdicts)} cells within tolerance")
     if damaged:
         _fail(OceanBenchError(f"{len(damaged)} run file(s) of suite {s.name} could not be read (named above); "
-                              f"no verdict on them: rerun `ocean-bench run suite {suite}` to retrain them"))
+                              f"no verdict on them: rerun `ocean-bench run suite {shlex.quote(suite)}` to retrain "
+                              "them"))
     if bad:
         raise typer.Exit(1)
 

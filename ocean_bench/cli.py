@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -176,11 +178,64 @@ def plugin_params(kind: str, name: str, items: list[str]) -> tuple:
     return tuple(out.items())
 
 
+def data_changed(results: Path, specs) -> list[str]:
+    """One line per task whose done runs (``specs``) on a local D4RL or Minari dataset were trained on
+    data of another fingerprint than the dataset there now (replaced under the same id). A dataset that
+    is not there is not looked for: reading a store never needs the data."""
+    from ocean_bench.config import DataSpec
+    from ocean_bench.data import load_dataset
+    from ocean_bench.data.d4rl import d4rl_path
+    from ocean_bench.data.minari import minari_present
+    from ocean_bench.store import DamagedRun, read_manifest
+
+    by_data: dict[tuple[str, str], list] = {}
+    for sp in specs:
+        if sp.data.source in ("minari", "d4rl"):
+            by_data.setdefault((sp.data.task, sp.data.source), []).append(sp)
+    lines = []
+    for (task, source), group in sorted(by_data.items()):
+        try:
+            if not (minari_present(task) if source == "minari" else d4rl_path(task).exists()):
+                continue
+            now = load_dataset(DataSpec(task=task, source=source)).fingerprint
+        except OceanBenchError:
+            continue  # damaged data: the run that needs them says so
+        old = []
+        for sp in group:
+            try:
+                fp = ((read_manifest(results, sp.suite, sp.run_id) or {}).get("data") or {}).get("fingerprint")
+            except DamagedRun:
+                continue
+            if isinstance(fp, str) and fp != now:
+                old.append(fp)
+        if old:
+            lines.append(f"{len(old)} done run(s) of {task} ({source}) were trained on data of fingerprint "
+                         f"{', '.join(sorted(set(old)))}; the dataset there now has {now}: their numbers are of "
+                         f"the old data (move their files aside to train them on these)")
+    return lines
+
+
+#: the most Ray workers and CPUs per task (a cluster's cores are not this machine's)
+MAX_RAY_WORKERS = 4096
+
+
+def check_machine_bounds(backend: str, workers: int, threads: int | None) -> None:
+    """``--workers`` and ``--threads`` in [1, this machine's cores] for the local backend (a run at
+    9999 threads did not finish a 20-second run in 240 s); for Ray, in [1, 4096]."""
+    cores = os.cpu_count() or 1
+    top, what = (cores, "this machine's cores") if backend == "local" else (MAX_RAY_WORKERS, "the Ray bound")
+    for name, value in (("--workers", workers), ("--threads", threads)):
+        if value is not None and not 1 <= value <= top:
+            raise OceanBenchError(f"{name} must be in [1, {top}] ({what}), got {value}")
+
+
 def check_data(specs) -> None:
     """One-line error, before anything is written, when a Minari dataset the specs read is absent or unusable."""
     from ocean_bench.data import check_minari_data
+    from ocean_bench.data.tasks import get_task
 
     for task in sorted({sp.data.task for sp in specs if sp.data.source == "minari"}):
+        get_task(task)  # an unknown or unsupported id, before its data are looked for
         check_minari_data(task)
 
 
@@ -217,10 +272,10 @@ def _cell_label(spec) -> str:
     return " ".join(diffs)
 
 
-def _load(suite: str, profile: str | None, seeds: str | None, only: list[str] | None):
+def _load(suite: str, profile: str | None, seeds: str | None, only: list[str] | None, reading: bool = False):
     from ocean_bench.suites import filter_specs, load_suite, parse_seeds
 
-    s = load_suite(suite, profile=profile, seeds=parse_seeds(seeds))
+    s = load_suite(suite, profile=profile, seeds=parse_seeds(seeds), reading=reading)
     return s, filter_specs(s.specs, only or [])
 
 
@@ -265,10 +320,7 @@ def run_suite(
         s, specs = _load(suite, profile, seeds, only)
         if backend not in ("local", "ray"):
             raise OceanBenchError(f"unknown backend {backend!r}; valid: local, ray")
-        if workers < 1:
-            raise OceanBenchError(f"--workers must be >= 1, got {workers}")
-        if threads is not None and threads < 1:
-            raise OceanBenchError(f"--threads must be >= 1, got {threads}")
+        check_machine_bounds(backend, workers, threads)
         k = _population_size(population)
         if device is not None:
             specs = [dataclasses.replace(sp, device=device) for sp in specs]
@@ -279,9 +331,15 @@ def run_suite(
         _fail(OceanBenchError(f"suite {s.name}: no run matches --only {' '.join(only or [])}"))
     if dry_run:
         _print_matrix(s, specs, group_populations(specs, k))
+        if backend == "local" and threads is not None and workers * threads > (os.cpu_count() or 1):
+            _warn(f"--workers {workers} x --threads {threads} = {workers * threads} threads on "
+                  f"{os.cpu_count() or 1} cores: the machine is oversubscribed (a step can be many times slower); "
+                  f"use --threads {max(1, (os.cpu_count() or 1) // workers)}")
         return
     states = {sp.run_id: run_state(results, sp) for sp in specs}
     todo = [sp for sp in specs if states[sp.run_id].state != "done"]
+    for line in data_changed(results, [sp for sp in specs if states[sp.run_id].state == "done"]):
+        _warn(line)
     try:
         check_data(todo)
         if todo:  # a store whose runs are all done is only read: it may be read-only
@@ -296,7 +354,8 @@ def run_suite(
         _fail(OceanBenchError(f"cannot move a damaged run aside in {results} ({exc.strerror}: {exc.filename})"))
     # a run that resumes or is trained again keeps its recorded grouping and thread count by default
     pops, regrouped = recorded_populations(results, group_populations(todo, k), explicit=k is not None)
-    pop_threads, rethreaded = plan_threads(results, pops, threads, threads_per_worker(workers))
+    pop_threads, rethreaded = plan_threads(results, pops, threads, threads_per_worker(workers),
+                                           max_threads=(os.cpu_count() or 1) if backend == "local" else None)
     for line in regrouped + rethreaded + plugin_warnings(results, todo):
         _warn(line)
     paths = sorted({sp.numerics for sp in specs})
@@ -311,7 +370,7 @@ def run_suite(
     skipped = [rid for rid, st in outcome.items() if st == "skipped"]
     console.print(escape(f"suite {s.name}: {len(outcome) - len(failed) - len(skipped)} finished, {len(failed)} failed"
                          + (f", {len(skipped)} skipped (another process has them)" if skipped else "")
-                         + (f"; see `ocean-bench status {suite}`" if failed else "")))
+                         + (f"; see `ocean-bench status {shlex.quote(suite)}`" if failed else "")))
     if failed:
         raise typer.Exit(1)
 
@@ -500,7 +559,7 @@ def status(
     from ocean_bench.schedule import STATES, run_records, run_state
 
     try:
-        s, specs = _load(suite, profile, seeds, only)
+        s, specs = _load(suite, profile, seeds, only, reading=True)
     except OceanBenchError as exc:
         _fail(exc)
     cells: dict[tuple, list] = {}
@@ -523,6 +582,9 @@ def status(
                       escape(errors[-1]) if errors else "")
     console.print(table)
     console.print(", ".join(f"{totals[st]} {st}" for st in STATES))
+    done = {r.run_id for states in cells.values() for r in states if r.state == "done"}
+    for line in data_changed(results, [sp for sp in specs if sp.run_id in done]):
+        _warn(line)
     for states in cells.values():  # a done run with a file the report cannot use (its state samples)
         for r in states:
             if r.state == "done" and r.error:
@@ -560,7 +622,7 @@ def regress(
     try:
         check_range("--abs-floor", abs_floor, ">= 0")
         check_range("--alpha", alpha, "(0, 1)")
-        s, specs = _load(suite, profile, seeds, only)
+        s, specs = _load(suite, profile, seeds, only, reading=True)
         if not specs:
             raise OceanBenchError(f"suite {s.name}: no run matches --only {' '.join(only)}")
         frames, missing, damaged = [], 0, []
@@ -621,7 +683,8 @@ def regress(
                   f"{len(verdicts) - exact} by the statistical tolerance)")
     if damaged:
         _fail(OceanBenchError(f"{len(damaged)} run file(s) of suite {s.name} could not be read (named above); "
-                              f"no verdict on them: rerun `ocean-bench run suite {suite}` to retrain them"))
+                              f"no verdict on them: rerun `ocean-bench run suite {shlex.quote(suite)}` to retrain "
+                              "them"))
     if bad:
         raise typer.Exit(1)
 
@@ -636,7 +699,8 @@ def _write_out(path: Path, what: str, write) -> None:
 
 @app.command("report")
 def report(
-    suite: str = typer.Argument(..., help="Suite name (its results are <results>/<suite>/)."),
+    suite: str = typer.Argument(..., help="Suite name (suites/<name>.toml) or a path to a suite file; its results "
+                                          "are <results>/<name>/."),
     results: Path = typer.Option(Path("results"), help="Results root."),
     out: Path = typer.Option(Path("reports"), help="Reports root; files go to <out>/<suite>/."),
     profile: str = typer.Option(None, help="Report only runs of this profile (needed when the store mixes them)."),
@@ -739,7 +803,7 @@ def bench(
     from rich.table import Table
 
     from ocean_bench.config import check_range
-    from ocean_bench.estimate import HIGH_LOAD, REFERENCE, keep_rates, load_per_core, measured_rates_on
+    from ocean_bench.estimate import HIGH_LOAD, REFERENCE, keep_rates, load_per_core, measured_rates_on, rates_path
     from ocean_bench.numerics import PORTABLE_THREADS, check_cpu, check_name
 
     try:
@@ -767,8 +831,12 @@ def bench(
     load = load_per_core()
     rates = {(d, p, path): measured_rates_on(path, d, seconds, population=p) for d, p, path in columns}
     load = max(load, load_per_core())
-    for (d, p, path), r in rates.items():
-        kept = keep_rates(d, p, r, load, path)
+    kept, not_kept = None, None
+    try:
+        for (d, p, path), r in rates.items():
+            kept = keep_rates(d, p, r, load, path)
+    except OSError as exc:  # a folder at the file's place, a read-only cache: the table still counts
+        not_kept = f"{rates_path()} ({exc.strerror or type(exc).__name__})"
     labels = {"sac_steps_per_s": "SAC update, seed-steps/s",
               "sac_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
               "combo_steps_per_s": "COMBO update, seed-steps/s",
@@ -790,8 +858,12 @@ def bench(
         ref = REFERENCE.get(key.replace("_bf16", "")) if "bf16" not in key else None
         table.add_row(label, *cells, f"{ref:,.0f}" if ref else "")
     console.print(table)
-    console.print(escape(f"kept in {kept} for `run suite --dry-run` at {torch.get_num_threads()} torch threads "
-                         f"(load {load:.2f} per core)"), highlight=False)
+    if not_kept:
+        _warn(f"cannot keep these rates in {not_kept}; dry runs measure their own (load {load:.2f} per core)")
+    else:
+        console.print(escape(f"kept in {kept} for `run suite --dry-run` at {torch.get_num_threads()} torch threads "
+                             f"(load {load:.2f} per core; other population sizes are scaled from these)"),
+                      highlight=False)
     if load >= HIGH_LOAD:
         _warn(f"the load was high ({load:.2f} per core): these rates are low; run `ocean-bench bench` again on "
               "an idle machine")

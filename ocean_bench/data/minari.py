@@ -40,13 +40,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, inside
 from ocean_bench.data.d4rl import _READ_ERRORS, check_actions, one_line
 from ocean_bench.data.dataset import Dataset
 from ocean_bench.data.summary import DataSummary, episode_returns
 from ocean_bench.data.tasks import (
     MINARI_PUBLISHED,
     TaskInfo,
+    check_task_id,
     get_task,
     is_minari_id,
     minari_root,
@@ -55,6 +56,8 @@ from ocean_bench.data.tasks import (
     score_reference,
 )
 
+#: the folder under a Minari root where ``data export`` writes before moving the dataset to its id
+STAGING_PREFIX = ".ocean-bench-export-"
 MAIN_FILE = "main_data.hdf5"
 METADATA_FILE = "metadata.json"
 EPISODE_KEYS = ("observations", "actions", "rewards", "terminations", "truncations")
@@ -85,7 +88,7 @@ def minari_id(task: str) -> str:
 
 
 def minari_data_dir(task: str) -> Path:
-    return minari_root() / minari_id(task) / "data"
+    return inside(minari_root(), check_task_id(minari_id(task)), "data")
 
 
 def minari_present(task: str) -> bool:
@@ -102,10 +105,12 @@ def read_metadata(data_dir: Path) -> dict:
     path = data_dir / METADATA_FILE
     if not data_dir.exists():
         did = str(data_dir.parent.relative_to(minari_root())) if data_dir.is_relative_to(minari_root()) else None
-        how = (f"fetch it with `ocean-bench data fetch {did}`" if did in MINARI_PUBLISHED
-               else "download it with minari")
-        raise OceanBenchError(f"{data_dir}: Minari dataset not found; {how} or set MINARI_DATASETS_PATH to the "
-                              f"folder that holds it")
+        if did not in MINARI_PUBLISHED:
+            raise OceanBenchError(f"{data_dir}: Minari dataset not found, and Minari publishes no dataset {did} (it "
+                                  f"publishes {', '.join(MINARI_PUBLISHED)}); write one there with `ocean-bench data "
+                                  "export`, or set MINARI_DATASETS_PATH to the folder that holds it")
+        raise OceanBenchError(f"{data_dir}: Minari dataset not found; fetch it with `ocean-bench data fetch {did}` or "
+                              f"set MINARI_DATASETS_PATH to the folder that holds it")
     meta = read_minari_metadata(data_dir)
     fmt = meta.get("data_format", "hdf5")
     if fmt != "hdf5":
@@ -126,7 +131,8 @@ def local_minari_ids() -> list[str]:
     root = minari_root()
     if not root.is_dir():
         return []
-    return sorted(str(p.parent.parent.relative_to(root)) for p in root.rglob(f"data/{METADATA_FILE}"))
+    ids = (str(p.parent.parent.relative_to(root)) for p in root.rglob(f"data/{METADATA_FILE}"))
+    return sorted(i for i in ids if not i.startswith(STAGING_PREFIX))  # an export being written is no dataset
 
 
 def _episode_groups(f, path: Path, meta: dict) -> list:
@@ -263,6 +269,22 @@ def read_minari(task: str, data_dir: Path | None = None) -> Dataset:
 
 def load_minari(task: str) -> Dataset:
     return read_minari(task)
+
+
+def check_layout(task: str) -> None:
+    """The data file of ``task``'s local dataset is there and every episode has its keys, at least
+    one step and the env's shapes (action size included), read from the HDF5 layout alone (no array
+    is loaded): what ``data list`` checks of each dataset. Raises a one-line OceanBenchError."""
+    info = get_task(task)
+    data_dir = minari_data_dir(task)
+    meta = read_metadata(data_dir)
+    path, f = _open_main(data_dir)
+    with f:
+        try:
+            for g in _episode_groups(f, path, meta):
+                _check_episode(g, path, info)
+        except _READ_ERRORS as exc:
+            raise _bad(path, f"unreadable data (truncated or corrupt HDF5: {exc})") from None
 
 
 def summarize_minari(task: str, data_dir: Path | None = None) -> DataSummary:

@@ -197,7 +197,7 @@ def threads_of_runs(populations: list[list[RunSpec]], threads: int | list[int]) 
 
 
 def plan_threads(root: Path, populations: list[list[RunSpec]], requested: int | None,
-                 default: int) -> tuple[list[int], list[str]]:
+                 default: int, max_threads: int | None = None) -> tuple[list[int], list[str]]:
     """The torch threads of each population, and the warning lines to print before any work starts.
 
     A run that resumes or is trained again (it has a previous manifest, :func:`previous_manifest`)
@@ -206,7 +206,8 @@ def plan_threads(root: Path, populations: list[list[RunSpec]], requested: int | 
     record of another CPU model, device or library version is warned about (that cannot be chosen).
     A population whose members recorded different thread counts takes its first member's. A portable
     population's default is :data:`~ocean_bench.numerics.PORTABLE_THREADS`, not ``default`` (a count taken
-    from the machine's cores would give other numbers on another machine)."""
+    from the machine's cores would give other numbers on another machine). A recorded count above
+    ``max_threads`` (this machine's cores) is not resumed with: the default is, with a warning."""
     from ocean_bench.numerics import PORTABLE_THREADS
     from ocean_bench.record import compute_record, differences
 
@@ -218,6 +219,10 @@ def plan_threads(root: Path, populations: list[list[RunSpec]], requested: int | 
         recorded = [r["torch_threads"] for r in before.values() if r and isinstance(r.get("torch_threads"), int)]
         fallback = PORTABLE_THREADS if pop[0].numerics == "portable" else default
         threads = requested if requested is not None else (recorded[0] if recorded else fallback)
+        if requested is None and max_threads is not None and threads > max_threads:
+            warnings.append(f"{pop[0].run_id} recorded {threads} torch threads, more than this machine's "
+                            f"{max_threads} cores; it continues with {fallback}")
+            threads = fallback
         out.append(threads)
         for sp in pop:
             rec = before[sp.run_id]

@@ -79,7 +79,7 @@ def data_list(
     from ocean_bench.data.dataset import cache_dir
     from ocean_bench.data.minari import minari_id, minari_present, minari_root, summarize_minari
     from ocean_bench.data.policy_data import policy_key
-    from ocean_bench.data.tasks import all_task_names, get_task
+    from ocean_bench.data.tasks import BUILTIN_MAZE_REFERENCE, all_task_names, get_task, is_maze
 
     table = Table(title="datasets (score: mean D4RL-normalized return of the data's own episodes)",
                   box=box.SIMPLE_HEAD, pad_edge=False, padding=(0, 1, 0, 0),
@@ -114,15 +114,16 @@ def data_list(
             rows.append((source, "yes", f"{s.transitions:,}", f"{s.episodes:,}", _fmt_score(info, s), where))
         cached = _builtin_summaries(task)
         missing = builtin_missing(task)
-        key = None if missing or info.kind == "random" else policy_key(task)
+        key = None if missing or info.kind == "random" or is_maze(task) else policy_key(task)
+        binfo = info.scored_with(BUILTIN_MAZE_REFERENCE.get(task))  # the maze's own data: its own references
         for s in cached:
             if isinstance(s, OceanBenchError):
                 problems.append(str(s))
                 rows.append(("builtin", "[red]unreadable[/]", "-", "-", "-", ""))
             else:  # a policy dataset made from other snapshots than the shipped ones is stale
-                stale = info.kind != "random" and not Path(s.path).stem.endswith(f"-p{key}")
+                stale = key is not None and not Path(s.path).stem.endswith(f"-p{key}")
                 rows.append(("builtin", "[yellow]stale[/]" if stale else "cached", f"{s.transitions:,}",
-                             f"{s.episodes:,}", _fmt_score(info, s), Path(s.path).name))
+                             f"{s.episodes:,}", _fmt_score(binfo, s), Path(s.path).name))
         full = None if missing else builtin_path(task).name
         rec = recorded.get(full) if full else None
         if rec and not any(Path(s.path).name == full for s in cached if not isinstance(s, OceanBenchError)):
@@ -232,7 +233,8 @@ def data_info(
                   f"timeouts {int(ds.timeouts.sum()):,}", highlight=False)
     console.print(f"episode return mean {returns.mean():.1f}  std {returns.std():.1f}  min {returns.min():.1f}  "
                   f"max {returns.max():.1f}", highlight=False)
-    ref = ("D4RL ref min/max" if scored.reference == "d4rl" else "the dataset's Minari ref_min_score/ref_max_score")
+    ref = {"d4rl": "D4RL ref min/max", "ocean_bench": "ocean-bench's env's ref min/max (random, controller)"}.get(
+        scored.reference, "the dataset's Minari ref_min_score/ref_max_score")
     console.print(f"normalized score ({ref} {scored.ref_min:g} / {scored.ref_max:g}) mean {scores.mean():.1f}  "
                   f"min {scores.min():.1f}  max {scores.max():.1f}", highlight=False)
     for key, value in ds.meta.items():
@@ -240,6 +242,20 @@ def data_info(
             console.print(f"{key}: {value}", highlight=False, soft_wrap=True)
     if ds.source == "minari":
         _print_minari(ds)
+    if info.env == "maze2d":
+        _print_maze_cells(ds)
+
+
+def _print_maze_cells(ds) -> None:
+    """How many observations lie in each free cell of the maze (and how many in none)."""
+    from ocean_bench.maze import cell_counts, cells
+
+    counts = cell_counts(ds.observations[:, :2])
+    visited = sum(v > 0 for v in counts.values())
+    outside = len(ds) - sum(counts.values())
+    console.print(f"x-y cells (row, column) visited: {visited} of {len(cells())} free cells; "
+                  + ", ".join(f"{c}: {n:,}" for c, n in counts.items()) + f"; in no free cell: {outside:,}",
+                  highlight=False, soft_wrap=True)
 
 
 def _print_minari(ds) -> None:
@@ -373,7 +389,7 @@ def _step_progress(total: int, description: str):
 
 @data_app.command("generate")
 def data_generate(
-    task: str = typer.Argument(..., help="D4RL task name (e.g. hopper-medium-replay-v2), or 'all' for all 15."),
+    task: str = typer.Argument(..., help="D4RL task name (e.g. hopper-medium-replay-v2, maze2d-umaze-v1), or 'all' for all 16."),
     size: int = typer.Option(None, help="Transitions (whole episodes for policy data; default: the full size)."),
     seed: int = typer.Option(0, help="Generation seed."),
     record_fingerprint: bool = typer.Option(
@@ -388,7 +404,7 @@ def data_generate(
     from ocean_bench.data import builtin
     from ocean_bench.data.builtin import builtin_missing, builtin_path, load_builtin
     from ocean_bench.data.policy_data import default_size
-    from ocean_bench.data.tasks import all_task_names, get_task
+    from ocean_bench.data.tasks import all_task_names, get_task, is_maze
 
     try:
         check_range("--size", size, RANGES["data.size"])
@@ -409,7 +425,7 @@ def data_generate(
             info = get_task(name)
             path = builtin_path(name, size, seed)
             cached = path.exists()
-            total = size or (1_000_000 if info.kind == "random" else default_size(name))
+            total = size or (1_000_000 if info.kind == "random" or is_maze(name) else default_size(name))
             bar, advance = _step_progress(total, name)
             with bar:
                 ds = load_builtin(name, size, seed, progress=advance, rebuild=rebuild)
@@ -418,7 +434,7 @@ def data_generate(
             status = builtin.FINGERPRINT_STATUS[builtin.fingerprint_matches(path, ds)]
         except OceanBenchError as exc:
             _fail(exc)
-        scores = info.normalize(ds.episode_returns())
+        scores = info.scored_with(ds.meta.get("score_reference")).normalize(ds.episode_returns())
         console.print(f"{name}: {'cached' if cached else 'generated'}  {len(ds):,} transitions  "
                       f"{len(scores):,} episodes  normalized score {scores.mean():.1f}  fingerprint {ds.fingerprint} "
                       f"({'recorded now' if record_fingerprint else status})", highlight=False, soft_wrap=True)

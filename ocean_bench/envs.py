@@ -27,6 +27,10 @@ same rules in both) from the *next observation* alone (default env arguments,
   check is exact whenever |qvel| < 100 (always, in practice).
 - Walker2d: unhealthy when z = obs[0] not in (0.8, 2.0) or angle = obs[1] not in (-1, 1).
 - HalfCheetah: never terminates.
+- maze2d (D4RL's point-mass maze, ``ocean_bench/maze.py``): never terminates, under either rule.
+  Every data source of the maze is evaluated on ocean-bench's point-mass env (``OceanBenchPointMazeUMaze-v0``:
+  D4RL's physics, goal (1, 1), sparse reward, 300 steps), in D4RL's coordinates; Minari's PointMaze data
+  are mapped to them when read.
 """
 
 from __future__ import annotations
@@ -42,8 +46,8 @@ import gymnasium as gym
 import torch
 from gymnasium.envs.registration import parse_env_id
 
-from ocean_bench import OceanBenchError
-from ocean_bench.data.tasks import get_task
+from ocean_bench import OceanBenchError, maze
+from ocean_bench.data.tasks import get_task, is_maze
 
 TerminationFn = Callable[[torch.Tensor], torch.Tensor]
 
@@ -116,6 +120,9 @@ def eval_env_spec(task: str, source: str, recorded: dict | None = None) -> EvalE
     ``recorded``: a Minari dataset's env spec, {"id": str, "kwargs": dict} (see
     :func:`ocean_bench.data.tasks.recorded_env_spec`), None when it records none."""
     info = get_task(task)
+    if is_maze(task) and source in EVAL_SOURCES:
+        maze.register()
+        return _env(info.gym_id, {}, f"{source} data of {task}")
     _, name, latest = parse_env_id(info.gym_id)
     if source == "builtin":
         return _env(info.gym_id, {}, f"built-in data of {task}")
@@ -158,10 +165,16 @@ def halfcheetah_terminated(next_obs: torch.Tensor) -> torch.Tensor:
     return torch.zeros(next_obs.shape[0], dtype=torch.bool, device=next_obs.device)
 
 
+def maze2d_terminated(next_obs: torch.Tensor) -> torch.Tensor:
+    """(B, 4) -> (B,) bool, always False: the maze never ends an episode (OfflineRL-Kit has no rule for it)."""
+    return torch.zeros(next_obs.shape[0], dtype=torch.bool, device=next_obs.device)
+
+
 TERMINATION_FNS: dict[str, TerminationFn] = {
     "hopper": hopper_terminated,
     "walker2d": walker2d_terminated,
     "halfcheetah": halfcheetah_terminated,
+    "maze2d": maze2d_terminated,
 }
 
 
@@ -185,7 +198,7 @@ def offlinerl_kit_terminated(env: str) -> TerminationFn:
     def halfcheetah(next_obs: torch.Tensor) -> torch.Tensor:
         return ~_within_100(next_obs)
 
-    return {"hopper": hopper, "walker2d": walker2d, "halfcheetah": halfcheetah}[env]
+    return {"hopper": hopper, "walker2d": walker2d, "halfcheetah": halfcheetah, "maze2d": maze2d_terminated}[env]
 
 
 #: termination rules of model rollouts: OfflineRL-Kit's, or the Gymnasium envs' own

@@ -6,6 +6,9 @@ seeded and deterministic; results are cached under :func:`ocean_bench.data.datas
 
 random is uniform actions; medium, expert and medium-replay are rollouts of the shipped behaviour
 snapshots (:mod:`ocean_bench.data.policy_data`); medium-expert is medium + expert concatenated.
+maze2d-umaze-v1 is D4RL's waypoint-controller recipe on ocean-bench's point-mass env
+(:func:`ocean_bench.maze.generate`, MuJoCo and numpy only), scored against reference returns measured
+on that env (:data:`ocean_bench.data.tasks.BUILTIN_MAZE_REFERENCE`).
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import numpy as np
 
 from ocean_bench import OceanBenchError, write_atomic
 from ocean_bench.data.dataset import Dataset, cache_dir, read_cache
-from ocean_bench.data.tasks import BUILTIN_KINDS, get_task
+from ocean_bench.data.tasks import BUILTIN_KINDS, BUILTIN_MAZE_REFERENCE, get_task, is_maze
 from ocean_bench.locks import file_lock
 
 DEFAULT_SIZE = 1_000_000
@@ -62,12 +65,32 @@ def generate_random(task: str, size: int, seed: int = 0, progress=None) -> Datas
                    meta={"seed": seed, "size": size, "recipe": "uniform random actions"})
 
 
+def generate_maze(task: str, size: int, seed: int = 0, progress=None) -> Dataset:
+    """The maze's built-in data (:func:`ocean_bench.maze.generate`): one continuous controller run of
+    ``size`` steps, D4RL's semantics (timeouts: goal switches; rewards of the current observation)."""
+    from ocean_bench.data.dataset import FIELDS
+    from ocean_bench.maze import generate
+
+    arrays = generate(size, seed, progress=progress)
+    return Dataset(task, "builtin", **{k: arrays[k] for k in FIELDS},
+                   meta={"seed": seed, "size": size, "recipe": "waypoint controller, N(0, 0.5^2) action noise"})
+
+
+def _scored(ds: Dataset) -> Dataset:
+    """``ds`` with the maze's built-in reference scores in its meta (other tasks: D4RL's apply)."""
+    if ds.task in BUILTIN_MAZE_REFERENCE:
+        ds.meta["score_reference"] = BUILTIN_MAZE_REFERENCE[ds.task]
+    return ds
+
+
 def builtin_path(task: str, size: int | None = None, seed: int = 0) -> Path:
     """Cache file of a built-in dataset. Policy datasets carry the hash of the snapshots they come
     from (``-p<hash>``); raises the missing-snapshot error when those are not shipped."""
     from ocean_bench.data.policy_data import default_size, policy_key
 
     info = get_task(task)
+    if is_maze(task):
+        return cache_dir() / "datasets" / f"builtin-{task}-n{size or DEFAULT_SIZE}-s{seed}.npz"
     if info.kind not in BUILTIN_KINDS:
         raise OceanBenchError(
             f"built-in dataset {task!r} is not available; built-in kinds: {', '.join(BUILTIN_KINDS)}")
@@ -83,7 +106,7 @@ def builtin_missing(name: str) -> str | None:
     from ocean_bench.data.snapshots import require_shipped
 
     task = get_task(name)
-    if task.kind == "random":
+    if task.kind == "random" or is_maze(name):
         return None
     try:
         require_shipped(task.env, task.kind)
@@ -125,7 +148,7 @@ def record_fingerprint(path: Path, ds: Dataset) -> dict:
     shipped record, so that later generations are checked against it. Returns the entry."""
     from ocean_bench.data.snapshots import behaviour_dir
 
-    scores = get_task(ds.task).normalize(ds.episode_returns())
+    scores = get_task(ds.task).scored_with(BUILTIN_MAZE_REFERENCE.get(ds.task)).normalize(ds.episode_returns())
     entry = {"fingerprint": ds.fingerprint, "transitions": len(ds), "episodes": len(scores),
              "normalized": round(float(scores.mean()), 2), "versions": _versions()}
     rec = {**recorded_fingerprints(), path.name: entry}
@@ -171,8 +194,10 @@ def load_builtin(task: str, size: int | None = None, seed: int = 0, progress=Non
         if path.exists():
             ds = read_cache(path, lambda p: Dataset.load_npz(p, task, "builtin"), rebuild)
             if ds is not None:
-                return ds
-        if info.kind == "random":
+                return _scored(ds)
+        if is_maze(task):
+            ds = generate_maze(task, size or DEFAULT_SIZE, seed, progress=progress)
+        elif info.kind == "random":
             ds = generate_random(task, size or DEFAULT_SIZE, seed, progress=progress)
         elif info.kind == "medium-expert":
             ds = medium_expert(task, size, seed, progress, rebuild)
@@ -181,8 +206,9 @@ def load_builtin(task: str, size: int | None = None, seed: int = 0, progress=Non
 
             ds = generate_policy_data(task, size, seed, progress=progress)
         ds.save_npz(path)
+    ds = _scored(ds)
     verified = FINGERPRINT_STATUS[check_fingerprint(path, ds)]
-    scores = info.normalize(ds.episode_returns())
+    scores = info.scored_with(ds.meta.get("score_reference")).normalize(ds.episode_returns())
     print(f"built-in {task}: generated {len(ds):,} transitions, {len(scores):,} episodes, normalized score "
           f"{scores.mean():.1f} (ocean-bench's own data, not D4RL), fingerprint {ds.fingerprint} ({verified}) "
           f"-> {path}", file=sys.stderr)

@@ -1,7 +1,12 @@
 """Reader for D4RL's "-v2" MuJoCo HDF5 files, with h5py only (no d4rl, no mujoco-py).
 
 Files are looked up in ``$D4RL_DATASET_DIR``, else ``~/.d4rl/datasets`` (d4rl's own default), under
-d4rl's file names: ``hopper-medium-replay-v2`` -> ``hopper_medium_replay-v2.hdf5``.
+d4rl's file names: ``hopper-medium-replay-v2`` -> ``hopper_medium_replay-v2.hdf5``,
+``maze2d-umaze-v1`` -> ``maze2d-umaze-sparse-v1.hdf5``.
+
+A maze2d file must also hold ``infos/goal``, ``infos/qpos`` and ``infos/qvel`` (N, 2) each (D4RL's
+maze files all do); its ``timeouts`` mark goal switches of one continuous run, and its rewards score
+the current observation against the goal (1, 1) (see :mod:`ocean_bench.maze`).
 
 File layout (N raw steps): ``observations`` (N, obs_dim), ``actions`` (N, act_dim), ``rewards`` (N,),
 ``terminals`` (N,), ``timeouts`` (N,), optional ``next_observations`` (N, obs_dim) (missing in old
@@ -31,11 +36,13 @@ import numpy as np
 from ocean_bench import OceanBenchError
 from ocean_bench.data.dataset import Dataset, action_bounds_problem
 from ocean_bench.data.summary import DataSummary
-from ocean_bench.data.tasks import TaskInfo, get_task
+from ocean_bench.data.tasks import TaskInfo, get_task, is_maze
 
 REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals", "timeouts")
 #: Per-step keys that are checked for row count when present.
-OPTIONAL_KEYS = ("next_observations", "infos/qpos", "infos/qvel")
+OPTIONAL_KEYS = ("next_observations", "infos/qpos", "infos/qvel", "infos/goal")
+#: the keys a maze2d file must have besides :data:`REQUIRED_KEYS`, each (N, 2)
+MAZE_INFOS = ("infos/goal", "infos/qpos", "infos/qvel")
 #: HDF5 / numpy errors that mean "this file cannot be read as it is".
 _READ_ERRORS = (OSError, ValueError, KeyError, TypeError, RuntimeError)
 
@@ -49,6 +56,8 @@ def d4rl_dir() -> Path:
 def d4rl_filename(task: str) -> str:
     """d4rl's file name: env and kind joined by underscores, e.g. ``hopper_medium_replay-v2.hdf5``."""
     info = get_task(task)
+    if is_maze(task):
+        return f"{info.env}-{info.kind}-sparse-v1.hdf5"
     return f"{info.env}_{info.kind.replace('-', '_')}-v2.hdf5"
 
 
@@ -100,6 +109,11 @@ def check_layout(f, path: Path, info: TaskInfo) -> int:
     if missing:
         raise _bad(path, f"missing key{'s' if len(missing) > 1 else ''} {', '.join(missing)} "
                          f"(a D4RL -v2 file has {', '.join(REQUIRED_KEYS)})")
+    if is_maze(info.name):
+        absent = [k for k in MAZE_INFOS if k not in f]
+        if absent:
+            raise _bad(path, f"missing key{'s' if len(absent) > 1 else ''} {', '.join(absent)} (a D4RL maze2d "
+                             f"file has {', '.join(REQUIRED_KEYS + MAZE_INFOS)})")
     present = [k for k in REQUIRED_KEYS + OPTIONAL_KEYS if k in f]
     for key in present:
         if not isinstance(f[key], h5py.Dataset):
@@ -112,6 +126,8 @@ def check_layout(f, path: Path, info: TaskInfo) -> int:
             raise _bad(path, f"shape mismatch: {key} has {rows} rows, observations has {n}")
     want = {"observations": (n, info.obs_dim), "next_observations": (n, info.obs_dim),
             "actions": (n, info.act_dim)}
+    if is_maze(info.name):
+        want.update({k: (n, 2) for k in MAZE_INFOS})
     for key, shape in want.items():
         if key in f and f[key].shape != shape:
             raise _bad(path, f"shape mismatch: {key} has shape {f[key].shape}, expected {shape} for {info.env}")

@@ -44,6 +44,7 @@ from ocean_bench.data.d4rl import _READ_ERRORS, check_actions, one_line
 from ocean_bench.data.dataset import Dataset
 from ocean_bench.data.summary import DataSummary, episode_returns
 from ocean_bench.data.tasks import (
+    MAZE_MINARI,
     MINARI_PUBLISHED,
     TaskInfo,
     get_task,
@@ -76,9 +77,12 @@ def minari_root_set(root: Path):
 
 
 def minari_id(task: str) -> str:
-    """``hopper-medium-replay-v2`` -> ``mujoco/hopper/medium-replay-v0``; a Minari id is itself."""
+    """``hopper-medium-replay-v2`` -> ``mujoco/hopper/medium-replay-v0``, ``maze2d-umaze-v1`` ->
+    ``D4RL/pointmaze/umaze-v2``; a Minari id is itself."""
     if is_minari_id(task):
         return task
+    if task in MAZE_MINARI:
+        return MAZE_MINARI[task]
     info = get_task(task)
     return f"mujoco/{info.env}/{info.kind}-v0"
 
@@ -152,10 +156,36 @@ def _h5():
     return h5py
 
 
+#: the parts of a PointMaze episode's dict observation (Gymnasium-Robotics' goal env)
+MAZE_OBS_KEYS = ("observation", "achieved_goal", "desired_goal")
+
+
+def _maze_episode(g, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """One PointMaze episode's (observations (T+1, 4), actions (T, 2)) in D4RL's convention
+    (:func:`ocean_bench.maze.from_gymnasium_robotics`), after checking its dict observation."""
+    from ocean_bench.maze import from_gymnasium_robotics
+
+    h5py = _h5()
+    name = g.name.lstrip("/")
+    obs = g.get("observations")
+    if not isinstance(obs, h5py.Group) or any(k not in obs for k in MAZE_OBS_KEYS):
+        raise _bad(path, f"{name}: observations is not PointMaze's dict ({', '.join(MAZE_OBS_KEYS)})")
+    t = g["actions"].shape[0] if "actions" in g and g["actions"].ndim else 0
+    if obs["observation"].shape != (t + 1, 4) or g["actions"].shape != (t, 2):
+        raise _bad(path, f"{name}: shape mismatch: observations/observation has shape {obs['observation'].shape} "
+                         f"and actions {g['actions'].shape}, expected ({t + 1}, 4) and ({t}, 2) for the point maze")
+    return from_gymnasium_robotics(obs["observation"][()], g["actions"][()])
+
+
 def _check_episode(g, path: Path, info: TaskInfo) -> int:
     """Check one episode group's keys and shapes; return its step count T."""
     h5py = _h5()
     name = g.name.lstrip("/")
+    if info.env == "maze2d":
+        missing = [k for k in EPISODE_KEYS if k not in g]
+        if missing:
+            raise _bad(path, f"{name}: missing key{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
+        return len(_maze_episode(g, path)[1])
     missing = [k for k in EPISODE_KEYS if k not in g]
     if missing:
         raise _bad(path, f"{name}: missing key{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
@@ -201,11 +231,26 @@ def _open_end(meta: dict) -> bool:
     return isinstance(origin, dict) and origin.get("final_step_unflagged") is True
 
 
+def _check_maze_spec(info: TaskInfo, data_dir: Path, meta: dict) -> None:
+    """One-line error unless a maze task's Minari dataset was recorded on the PointMaze U-maze (a
+    medium or large maze stored under the umaze id is refused)."""
+    if info.env != "maze2d":
+        return
+    from ocean_bench.maze import gr_map_problem
+
+    problem = gr_map_problem(recorded_env_spec(meta))
+    if problem is None and str(meta.get("dataset_id", MAZE_MINARI[info.name])) != MAZE_MINARI[info.name]:
+        problem = f"its dataset_id is {meta['dataset_id']!r}, not {MAZE_MINARI[info.name]!r}"
+    if problem is not None:
+        raise _bad(data_dir / METADATA_FILE, f"not the U-maze of {info.name}: {problem}")
+
+
 def read_minari(task: str, data_dir: Path | None = None) -> Dataset:
     """Read ``task``'s Minari dataset (see the module docstring for the rule)."""
     info = get_task(task)
     data_dir = Path(data_dir) if data_dir is not None else minari_data_dir(task)
     meta = read_metadata(data_dir)
+    _check_maze_spec(info, data_dir, meta)
     path, f = _open_main(data_dir)
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "next", "act", "rew", "term", "tout")}
     with f:
@@ -213,8 +258,11 @@ def read_minari(task: str, data_dir: Path | None = None) -> Dataset:
             groups = _episode_groups(f, path, meta)
             for k, g in enumerate(groups):
                 _check_episode(g, path, info)
-                obs = g["observations"][()]
-                act, rew = g["actions"][()], g["rewards"][()]
+                if info.env == "maze2d":
+                    obs, act = _maze_episode(g, path)
+                else:
+                    obs, act = g["observations"][()], g["actions"][()]
+                rew = g["rewards"][()]
                 bad = ~(np.isfinite(obs).all(axis=1)[:-1] & np.isfinite(obs[1:]).all(axis=1)
                         & np.isfinite(act).all(axis=1) & np.isfinite(rew))
                 if bad.any():
@@ -261,6 +309,7 @@ def summarize_minari(task: str, data_dir: Path | None = None) -> DataSummary:
     info = get_task(task)
     data_dir = Path(data_dir) if data_dir is not None else minari_data_dir(task)
     meta = read_metadata(data_dir)
+    _check_maze_spec(info, data_dir, meta)
     path, f = _open_main(data_dir)
     rews, terms, touts, acts = [], [], [], []
     with f:

@@ -39,7 +39,16 @@ MINARI_ID = re.compile(r"^[\w:.-]+(?:/[\w:.-]+)*/[\w:.-]+-v\d+$")
 GYM_NAMES = {"HalfCheetah": "halfcheetah", "Hopper": "hopper", "Walker2d": "walker2d"}
 #: what a score is normalized against: D4RL's constants, or a Minari dataset's own ``ref_min_score``
 #: and ``ref_max_score``
-REFERENCES = ("d4rl", "minari")
+REFERENCES = ("d4rl", "minari", "ocean_bench")
+#: D4RL's maze2d task (its own env, ``ocean_bench/maze.py``): task name -> (env, kind, Gymnasium id of
+#: ocean-bench's point-mass env, obs_dim, act_dim, D4RL's REF_MIN, REF_MAX from d4rl/infos.py)
+MAZE_TASKS = {"maze2d-umaze-v1": ("maze2d", "umaze", "OceanBenchPointMazeUMaze-v0", 4, 2, 23.85, 161.86)}
+#: reference scores of the maze's built-in data, measured on ocean-bench's env (``maze.reference_returns``,
+#: 1000 episodes of 300 steps, seeds 0-999): a uniform random policy (min) and the noise-free waypoint
+#: controller to the goal, planned afresh every episode (max)
+BUILTIN_MAZE_REFERENCE = {"maze2d-umaze-v1": {"reference": "ocean_bench", "min": 29.29, "max": 221.66}}
+#: the Minari dataset of each maze task (Gymnasium-Robotics' PointMaze, dict observations)
+MAZE_MINARI = {"maze2d-umaze-v1": "D4RL/pointmaze/umaze-v2"}
 
 
 @dataclass(frozen=True)
@@ -81,11 +90,18 @@ def _env_table() -> dict[str, dict[str, str]]:
 
 @cache
 def _hparam_table() -> dict[str, dict[str, str]]:
-    return {row["task"]: row for row in _read_csv("offlinerl_kit_hparams.csv")}
+    """OfflineRL-Kit's rows, then the rows ocean-bench chose for tasks it does not list (the maze)."""
+    rows = _read_csv("offlinerl_kit_hparams.csv") + _read_csv("ocean_bench_hparams.csv")
+    return {row["task"]: row for row in rows}
 
 
 def all_task_names() -> list[str]:
-    return [f"{env}-{kind}-v2" for env in ENVS for kind in DATASET_KINDS]
+    return [f"{env}-{kind}-v2" for env in ENVS for kind in DATASET_KINDS] + list(MAZE_TASKS)
+
+
+def is_maze(name: str) -> bool:
+    """Whether ``name`` is one of the maze2d tasks (:data:`MAZE_TASKS`)."""
+    return name in MAZE_TASKS
 
 
 def minari_root() -> Path:
@@ -110,6 +126,10 @@ def get_task(name: str) -> TaskInfo:
     """Parse a D4RL task name such as ``hopper-medium-replay-v2``, or a Minari id (module docstring)."""
     if is_minari_id(name):
         return _minari_task(name)
+    if name in MAZE_TASKS:
+        env, kind, gym_id, obs_dim, act_dim, lo, hi = MAZE_TASKS[name]
+        return TaskInfo(name=name, env=env, kind=kind, gym_id=gym_id, obs_dim=obs_dim, act_dim=act_dim,
+                        ref_min=lo, ref_max=hi)
     valid = all_task_names()
     if name not in valid:
         raise OceanBenchError(f"unknown task {name!r}; valid tasks: {', '.join(valid)}, or a Minari dataset id "
@@ -208,7 +228,8 @@ def score_reference(meta: dict, where: str) -> dict | None:
 
 @dataclass(frozen=True)
 class TaskHparams:
-    """OfflineRL-Kit's per-task settings. Tasks OfflineRL-Kit does not list (Minari ids included) fall
+    """OfflineRL-Kit's per-task settings (for the maze, which it does not list, ocean-bench's own row of
+    ``ocean_bench_hparams.csv``, see docs/differences.md). Other tasks it does not list (Minari ids included) fall
     back to the medium task of the same env (e.g. ``hopper-random-v2`` and ``mujoco/hopper/simple-v0``
     use ``hopper-medium-v2``'s); ``source_task`` names the row used."""
 

@@ -154,7 +154,10 @@ def settings_line(spec) -> str:
     given = {"rollout_length": a.rollout_length, "penalty_coef": a.penalty_coef, "cql_weight": a.cql_weight,
              "adv_weight": a.adv_weight}
     src = st.get("hparams_from")
-    where = (f"OfflineRL-Kit's {src} row" if src else "the algorithm's default")
+    from ocean_bench.data.tasks import is_maze
+
+    who = "ocean-bench's (not given by the paper)" if src and is_maze(src) else "OfflineRL-Kit's"
+    where = (f"{who} {src} row" if src else "the algorithm's default")
     given_keys = [k for k in keys if given.get(k) is not None]
     if given_keys:
         where += f"; {', '.join(given_keys)} set by the run"

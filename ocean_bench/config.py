@@ -85,7 +85,8 @@ HASHED_IF_CHANGED = {"dynamics.precision": "fp32", "agent.precision": "fp32",
                      "agent.policy_noise": 0.2, "agent.noise_clip": 0.5, "agent.policy_freq": 2,
                      "agent.td3bc_normalize_states": True, "agent.iql_expectile": 0.7, "agent.iql_beta": 3.0,
                      "agent.iql_adv_max": 100.0, "agent.iql_actor_lr": 3e-4, "agent.iql_value_lr": 3e-4,
-                     "agent.iql_reward_scaling": True}
+                     "agent.iql_reward_scaling": True, "rollout.figure_horizon": None,
+                     "rollout.figure_states": 200}
 
 
 def check_precision(what: str, value: str) -> None:
@@ -122,6 +123,8 @@ RANGES = {
     "agent.squash_eps": ">= 0", "agent.combo_actor_hidden": ">= 1", "agent.policy_freq": ">= 1",
     "agent.iql_expectile": "(0, 1)",
     "rollout.n": "[1, 1000]", "rollout.delta": "> 0", "rollout.u_T": ">= 0", "rollout.lam": "> 0",
+    # Figure 1's rollouts after training: N start states x H steps x 3 policies rows are kept
+    "rollout.figure_horizon": "[1, 1000]", "rollout.figure_states": "[1, 10000]",
     "seed": ">= 0", "total_steps": ">= 1", "eval_every": ">= 1", "eval_episodes": ">= 1",
     "final_eval_episodes": ">= 1", "checkpoint_every": ">= 1", "tail_evals": ">= 1", "tail_eval_every": ">= 1",
 }
@@ -399,6 +402,11 @@ class RolloutConfig:
     #: precision of the ensemble forward in rollouts and u_max: "fp32", or "bf16" (opt-in: ~3x faster
     #: on CPUs with AMX, changes numerics; see docs/speed.md)
     model_precision: str = "fp32"
+    #: Figure 1: after training, roll ``figure_states`` dataset states ``figure_horizon`` steps in the
+    #: run's model with its policy, uniform random actions and OCEAN's rule, and store them
+    #: (``<suite>/_rollouts/``); None: no such rollouts. Maze tasks only (drawn on its x-y plane).
+    figure_horizon: int | None = None
+    figure_states: int = 200
 
     def __post_init__(self) -> None:
         if self.strategy not in ROLLOUTS:
@@ -458,6 +466,9 @@ class RunSpec:
         from ocean_bench.data.tasks import get_task
 
         get_task(self.data.task)
+        if self.rollout.figure_horizon is not None and get_task(self.data.task).env != "maze2d":
+            raise OceanBenchError(f"rollout.figure_horizon: Figure 1's rollouts are drawn on the maze's x-y plane; "
+                                  f"only for maze2d tasks (maze2d-umaze-v1), got task {self.data.task}")
         if self.checkpoint_every is not None and self.checkpoint_every % self.eval_every:
             raise OceanBenchError(f"checkpoint_every ({self.checkpoint_every}) must be a multiple of eval_every "
                                   f"({self.eval_every}): checkpoints are taken right after an evaluation")

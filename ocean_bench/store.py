@@ -47,7 +47,7 @@ def check_writable(root: Path, suite: str) -> None:
     """:class:`StoreWriteError` unless every folder a run writes to can take a file: checked before
     training, so that a run never trains to the end and then loses its result."""
     name = f".write-check-{os.getpid()}"  # one per process: concurrent workers must not delete each other's
-    for folder in ("runs", "_manifests", "_samples", "_checkpoints"):
+    for folder in ("runs", "_manifests", "_samples", "_rollouts", "_checkpoints"):
         _atomic(Path(root) / suite / folder / name, lambda p: p.write_bytes(b""))
         (Path(root) / suite / folder / name).unlink(missing_ok=True)
 
@@ -67,6 +67,36 @@ def write_samples(root: Path, suite: str, run_id: str, df: pd.DataFrame) -> Path
     path = samples_path(root, suite, run_id)
     _atomic(path, lambda p: df.to_parquet(p, index=False))
     return path
+
+
+def rollouts_path(root: Path, suite: str, run_id: str) -> Path:
+    return Path(root) / suite / "_rollouts" / f"{run_id}.parquet"
+
+
+def write_rollouts(root: Path, suite: str, run_id: str, df: pd.DataFrame) -> Path:
+    """Figure 1's rollouts of a run (:func:`ocean_bench.rollout.figure.figure_rollouts`)."""
+    path = rollouts_path(root, suite, run_id)
+    _atomic(path, lambda p: df.to_parquet(p, index=False))
+    return path
+
+
+#: the columns every Figure 1 rollouts file has (besides obs_0 ...)
+ROLLOUT_COLUMNS = ("run_id", "kind", "start", "step")
+
+
+def read_rollouts(path: Path) -> pd.DataFrame:
+    """One run's Figure 1 rollouts; :class:`DamagedRun` unless readable Parquet with run_id, kind, start,
+    step, obs_0 and obs_1 columns, rows of that run only."""
+    try:
+        df = pd.read_parquet(path)
+    except Exception as exc:  # as read_run: every pyarrow error of a torn file means the same
+        raise DamagedRun(f"rollouts file {path} is unreadable ({_reason(exc)})") from None
+    missing = [c for c in (*ROLLOUT_COLUMNS, "obs_0", "obs_1") if c not in df.columns]
+    if missing:
+        raise DamagedRun(f"rollouts file {path} is damaged (no {', '.join(missing)} column)")
+    if set(df["run_id"]) != {Path(path).stem}:
+        raise DamagedRun(f"rollouts file {path} is damaged (it holds rows of other runs)")
+    return df
 
 
 def write_manifest(root: Path, suite: str, run_id: str, manifest: dict) -> Path:
@@ -145,7 +175,7 @@ def move_aside(root: Path, suite: str, run_id: str) -> Path | None:
     import time
 
     files = [p for p in (run_path(root, suite, run_id), manifest_path(root, suite, run_id),
-                         samples_path(root, suite, run_id)) if p.exists()]
+                         samples_path(root, suite, run_id), rollouts_path(root, suite, run_id)) if p.exists()]
     if not files:
         return None
     dest = Path(root) / suite / "_damaged" / f"{run_id}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}"

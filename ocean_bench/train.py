@@ -55,6 +55,7 @@ from ocean_bench.store import (
     check_writable,
     previous_manifest,
     write_manifest,
+    write_rollouts,
     write_run,
     write_samples,
 )
@@ -210,6 +211,8 @@ def run_population(specs: list[RunSpec], results_root: Path,
             continue
         try:
             write_samples(results_root, spec.suite, spec.run_id, extra.pop("samples"))
+            if (figure := extra.pop("figure")) is not None:
+                write_rollouts(results_root, spec.suite, spec.run_id, figure)
             write_run(results_root, spec.suite, spec.run_id, df)  # the Parquet first, then the manifest says done
         except BaseException as exc:
             _write_failed(results_root, spec, man, exc)
@@ -454,12 +457,18 @@ def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path], states: list[
     envs.close()
     timing.update(setup_s=t_setup, total_s=elapsed_before + time.perf_counter() - t0)
     samples = state_samples(real, fake, data_rng, specs)
+    figures = [None] * P
+    if not model_free and spec.rollout.figure_horizon is not None:  # Figure 1, after everything else drew
+        from ocean_bench.rollout.figure import figure_rollouts
+
+        figures = figure_rollouts(spec.rollout, agent.rollout_policy, agent.penalty_estimator, model, *dataset_sa,
+                                  lambda n, g: real.sample(n, g)["observations"], data_rng, [s.run_id for s in specs])
     out = []
     for p in range(P):
         if pop.failed[p] is not None:
             out.append((RunDiverged(pop.failed[p]), None))
             continue
-        extra = {"samples": samples[p],
+        extra = {"samples": samples[p], "figure": figures[p],
                  "data": {"source": ds.source, "fingerprint": ds.fingerprint, "transitions": len(ds)},
                  "eval_env": {"id": eval_env.env_id, "model_file": eval_env.model_file, "kwargs": eval_env.kwargs},
                  "score_reference": {"reference": task.reference, "min": task.ref_min, "max": task.ref_max},

@@ -19,8 +19,10 @@ from ocean_bench.store import (
     DamagedRun,
     previous_manifest,
     read_manifest,
+    read_rollouts,
     read_run,
     read_samples,
+    rollouts_path,
     run_path,
     samples_path,
     write_manifest,
@@ -81,6 +83,12 @@ def run_state(root: Path, spec: RunSpec) -> RunState:
                 read_samples(samples)
             except DamagedRun as exc:
                 return RunState(spec.run_id, "done", f"{exc}; the report's coverage figure leaves it out")
+        figure = rollouts_path(root, spec.suite, spec.run_id)
+        if figure.exists():  # likewise Figure 1's rollouts
+            try:
+                read_rollouts(figure)
+            except DamagedRun as exc:
+                return RunState(spec.run_id, "done", f"{exc}; the report's Figure 1 leaves it out")
         return RunState(spec.run_id, "done")
     if status == "failed":
         err = (man.get("error") or "").strip().splitlines()

@@ -14,6 +14,7 @@ from pathlib import Path
 import matplotlib
 
 from ocean_bench.report import figures as figs
+from ocean_bench.report.fig1 import figure1
 from ocean_bench.report.formats import Grid, latex, markdown, to_grid
 from ocean_bench.report.html import page
 from ocean_bench.report.provenance import describe, warning
@@ -77,13 +78,17 @@ def _write_all(res, base: Path, warn) -> list[Path]:
     """Every file of the report of ``res`` into the new folder ``base``; the files written."""
     written: list[Path] = []
     tables = [to_grid(t) for t in build_tables(res)]
+    with matplotlib.rc_context(RC):
+        fig1_plot, fig1_grid = figure1(res, warn)  # the maze's Figure 1, when the suite has its rollouts
+    if fig1_grid is not None:
+        tables.insert(0, fig1_grid)
     aggregates = aggregate_grids(res)
     for g in [*tables, *aggregates]:
         _write(base / "tables" / f"{g.name}.md", markdown(g), written)
         _write(base / "tables" / f"{g.name}.tex", latex(g, f"tab:{res.suite}-{g.name}"), written)
 
     with matplotlib.rc_context(RC):
-        plots = [figs.figure3(res), figs.learning_curves(res), figs.coverage(res, warn)]
+        plots = [fig1_plot, figs.figure3(res), figs.learning_curves(res), figs.coverage(res, warn)]
         plots.append(figs.aggregate_plot(method_aggregates(res), (
             "IQM and mean of the final normalized scores per method: black tick = point estimate, bar = 95% "
             "stratified bootstrap interval (numbers and method in the Aggregate scores table). " + describe(res))))

@@ -389,7 +389,8 @@ def _step_progress(total: int, description: str):
 
 @data_app.command("generate")
 def data_generate(
-    task: str = typer.Argument(..., help="D4RL task name (e.g. hopper-medium-replay-v2, maze2d-umaze-v1), or 'all' for all 16."),
+    task: str = typer.Argument(..., help="D4RL task name (e.g. hopper-medium-replay-v2, maze2d-umaze-v1), or "
+                                         "'all' for all 16."),
     size: int = typer.Option(None, help="Transitions (whole episodes for policy data; default: the full size)."),
     seed: int = typer.Option(0, help="Generation seed."),
     record_fingerprint: bool = typer.Option(

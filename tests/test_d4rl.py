@@ -37,7 +37,7 @@ def test_file_names_follow_d4rl(d4rl_home, monkeypatch):
     assert d4rl_filename("hopper-medium-replay-v2") == "hopper_medium_replay-v2.hdf5"
     assert d4rl_filename("halfcheetah-medium-expert-v2") == "halfcheetah_medium_expert-v2.hdf5"
     assert d4rl_filename("walker2d-random-v2") == "walker2d_random-v2.hdf5"
-    assert len({d4rl_filename(t) for t in all_task_names()}) == 15
+    assert len({d4rl_filename(t) for t in all_task_names()}) == 16  # 15 MuJoCo tasks and the maze
     assert d4rl_path(TASK) == d4rl_home / "hopper_medium_replay-v2.hdf5"
     assert d4rl_url(TASK) == ("http://rail.eecs.berkeley.edu/datasets/offline_rl/gym_mujoco_v2/"
                               "hopper_medium_replay-v2.hdf5")

@@ -109,14 +109,14 @@ def test_every_shipped_builtin_set_has_a_recorded_fingerprint(monkeypatch):
     cache name (which changes with the snapshots), so a re-export without re-recording fails here."""
     from ocean_bench.data.builtin import builtin_missing, builtin_path, recorded_fingerprints
     from ocean_bench.data.snapshots import behaviour_dir
-    from ocean_bench.data.tasks import all_task_names
+    from ocean_bench.data.tasks import all_task_names, is_maze
 
     monkeypatch.delenv("OCEAN_BENCH_BEHAVIOUR_DIR", raising=False)
     shipped_envs = {p.parent.name for p in behaviour_dir().glob("*/behaviour.json")}
     assert "hopper" in shipped_envs
     recorded = recorded_fingerprints()
     expected = {builtin_path(t).name for t in all_task_names()
-                if get_task(t).env in shipped_envs and builtin_missing(t) is None}
+                if (get_task(t).env in shipped_envs or is_maze(t)) and builtin_missing(t) is None}
     assert {n for n in expected if n not in recorded} == set()
     # and the sets the committed evidence runs were trained on (a user's regeneration is checked against them)
     from ocean_bench.suites import load_suite

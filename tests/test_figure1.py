@@ -40,7 +40,8 @@ class PointModel:
     def step(self, obs, act, member, estimators, noise):
         nxt = torch.cat([obs[:, :2] + 0.1 * act, act], dim=1)
         u = self.uncertainty(obs, act, None)
-        return ModelStep(nxt, torch.zeros(len(obs)), torch.zeros(len(obs), dtype=torch.bool), {e: u for e in estimators})
+        done = torch.zeros(len(obs), dtype=torch.bool)
+        return ModelStep(nxt, torch.zeros(len(obs)), done, {e: u for e in estimators})
 
 
 def push(obs, rng):

@@ -17,7 +17,7 @@ must still be acyclic):
    actor included), ``store``, ``locks``, ``buffer``, ``data.tasks`` (names, envs, reference scores), ``data.dataset``.
 1. ``config``: imports leaves only (it validates names against ``data.tasks`` and
    ``dynamics.uncertainty``).
-2. ``data``, ``envs``, ``evaluate``, ``dynamics``, ``rollout``, ``profiles``: readers, generators,
+2. ``data``, ``envs``, ``evaluate``, ``dynamics``, ``rollout``, ``profiles``, ``maze``: readers, generators,
    models; ``data`` never imports ``agents`` or anything above.
 3. ``agents``; 4. ``behaviour_policy`` (trains SAC online to make the built-in behaviour policies),
    ``train``; 5. ``suites``, ``estimate``, ``schedule``, ``report``, ``regress``; 6. ``cli_data``;
@@ -39,7 +39,7 @@ ROOT = Path(ocean_bench.__file__).resolve().parent
 LAYERS = (
     ("ocean_bench.config",),
     ("ocean_bench.data", "ocean_bench.envs", "ocean_bench.evaluate", "ocean_bench.dynamics", "ocean_bench.rollout",
-     "ocean_bench.profiles", "ocean_bench.buffer", "ocean_bench.population"),
+     "ocean_bench.profiles", "ocean_bench.buffer", "ocean_bench.population", "ocean_bench.maze"),
     ("ocean_bench.agents",),
     ("ocean_bench.behaviour_policy", "ocean_bench.train"),
     ("ocean_bench.suites", "ocean_bench.estimate", "ocean_bench.schedule", "ocean_bench.report",

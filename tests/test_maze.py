@@ -108,7 +108,8 @@ def write_d4rl_maze(path, d: dict, obs_dim: int = 4, infos: bool = True) -> None
         f["observations"], f["actions"], f["rewards"] = obs, d["actions"], d["rewards"]
         f["terminals"], f["timeouts"] = d["terminals"], d["timeouts"]
         if infos:
-            f["infos/goal"], f["infos/qpos"], f["infos/qvel"] = d["goals"], d["observations"][:, :2], d["observations"][:, 2:]
+            f["infos/goal"] = d["goals"]
+            f["infos/qpos"], f["infos/qvel"] = d["observations"][:, :2], d["observations"][:, 2:]
 
 
 def write_minari_maze(root, d: dict, env_id: str = "PointMaze_UMaze-v3", dataset_id: str = "D4RL/pointmaze/umaze-v2",

@@ -36,7 +36,7 @@ def test_ids_and_paths(minari_home, monkeypatch):
     assert minari_id("hopper-medium-replay-v2") == "mujoco/hopper/medium-replay-v0"
     assert minari_id("halfcheetah-expert-v2") == "mujoco/halfcheetah/expert-v0"
     assert minari_id("walker2d-medium-expert-v2") == "mujoco/walker2d/medium-expert-v0"
-    assert len({minari_id(t) for t in all_task_names()}) == 15
+    assert len({minari_id(t) for t in all_task_names()}) == 16  # 15 MuJoCo tasks and the maze
     assert minari_data_dir(TASK) == minari_home / "mujoco" / "hopper" / "medium-v0" / "data"
     monkeypatch.delenv("MINARI_DATASETS_PATH")
     monkeypatch.setenv("HOME", "/home/someone")

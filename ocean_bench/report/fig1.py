@@ -136,9 +136,11 @@ def figure1(res: SuiteResults, warn=None) -> tuple[Plot | None, Grid | None]:
                 caption=(f"Shares of each seed's predicted states (rollout rows) and of its dataset sample, mean over "
                          f"seeds [95% bootstrap interval over seeds]. {scale}. Squares: of the "
                          f"{len(maze.reachable_squares())} 0.25-m squares the point mass can reach; arms: the goal's "
-                         f"row of cells (1, 1)-(1, 3), the bridge cell (2, 3), the opposite row (3, 1)-(3, 3); in walls "
-                         f"/ off the map: where the model leaves the world. {describe(res, list(dict.fromkeys(runs['key'])))}"))
+                         f"row of cells (1, 1)-(1, 3), the bridge cell (2, 3), the opposite row (3, 1)-(3, 3); in "
+                         f"walls / off the map: where the model leaves the world. "
+                         f"{describe(res, list(dict.fromkeys(runs['key'])))}"))
     caption = (f"The paper's Figure 1 on {scale}: the seed-{seed0} run's rollouts (colour) over dataset states "
-               f"(grey) and the walls (tan; the star is the goal (1, 1)), with its trained policy, with uniform random actions and with OCEAN's "
-               f"rule (exploration, selection, truncation). Numbers over all seeds in the Figure 1 table.")
+               f"(grey) and the walls (tan; the star is the goal (1, 1)), with its trained policy, with uniform "
+               f"random actions and with OCEAN's rule (exploration, selection, truncation). Numbers over all "
+               f"seeds in the Figure 1 table.")
     return Plot("fig1", "Figure 1: MOPO's policy vs random actions in the model", fig, caption), grid

@@ -28,6 +28,9 @@ def test_the_task_and_its_settings():
     assert TASK in all_task_names()
     assert (info.env, info.obs_dim, info.act_dim, info.ref_min, info.ref_max) == ("maze2d", 4, 2, 23.85, 161.86)
     assert d4rl_filename(TASK) == "maze2d-umaze-sparse-v1.hdf5"
+    from ocean_bench.data.fetch import d4rl_url
+
+    assert d4rl_url(TASK) == "http://rail.eecs.berkeley.edu/datasets/offline_rl/maze2d/maze2d-umaze-sparse-v1.hdf5"
     hp = task_hparams(TASK)
     assert (hp.mopo_rollout_length, hp.mopo_penalty_coef, hp.source_task) == (5, 1.0, TASK)
 

@@ -19,8 +19,11 @@ from urllib.parse import urlparse
 
 from ocean_bench import OceanBenchError
 from ocean_bench.data.d4rl import check_d4rl_file, d4rl_dir, d4rl_filename, one_line
+from ocean_bench.data.tasks import is_maze
 
 BASE_URL = "http://rail.eecs.berkeley.edu/datasets/offline_rl/gym_mujoco_v2"
+#: where D4RL publishes its maze2d files (d4rl/infos.py)
+MAZE_BASE_URL = "http://rail.eecs.berkeley.edu/datasets/offline_rl/maze2d"
 CHUNK = 1 << 20
 _CONTENT_RANGE = re.compile(r"bytes (\d+)-(\d+)/(\d+)")
 
@@ -40,6 +43,8 @@ def check_base_url(base_url: str, name: str = "base URL") -> None:
 
 def d4rl_url(task: str, base_url: str = BASE_URL) -> str:
     check_base_url(base_url)
+    if is_maze(task) and base_url == BASE_URL:
+        base_url = MAZE_BASE_URL
     return f"{base_url.rstrip('/')}/{d4rl_filename(task)}"
 
 

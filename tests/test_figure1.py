@@ -187,3 +187,22 @@ def test_fig1_suite_and_report_end_to_end(tmp_path, monkeypatch):
     for rid in pd.read_parquet(next((tmp_path / "results" / "fig1" / "runs").glob("*.parquet")))["run_id"].unique():
         df = read_rollouts(rollouts_path(tmp_path / "results", "fig1", rid))
         assert set(df["kind"]) == {"dataset", "start", "policy", "random", "ocean"}
+
+
+def test_the_committed_builtin_result_is_the_one_docs_state():
+    """results/fig1-builtin renders, and docs/evidence.md's Figure 1 table holds its numbers."""
+    from ocean_bench.report.fig1 import figure1
+    from ocean_bench.report.results import load_results
+
+    repo = Path(__file__).resolve().parents[1]
+    res = load_results(repo / "results", "fig1-builtin")
+    plot, grid = figure1(res)
+    assert plot is not None and not res.notes
+    doc = (repo / "docs" / "evidence.md").read_text().split("## Figure 1 on the built-in maze")[1]
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in doc.splitlines() if line.startswith("| ") and "[" in line}
+    labels = {"dataset sample (2,000 per seed)": 0, "MOPO's policy": 1, "uniform random actions": 2,
+              "MOPO+OCEAN's exploration": 3}
+    assert set(rows) == set(labels)
+    for label, i in labels.items():
+        assert rows[label] == [e.text for e in grid.rows[i][1:]], label

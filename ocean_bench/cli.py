@@ -133,11 +133,17 @@ def run_single(
 
 
 def check_data(specs) -> None:
-    """One-line error, before anything is written, when a Minari dataset the specs read is absent or unusable."""
+    """One-line error, before anything is written, when a Minari dataset the specs read is absent or unusable,
+    or a D4RL file that is there has a layout (keys, shapes; a maze file's ``infos/*``) not its task's (a
+    missing D4RL file fails its own run, as before)."""
     from ocean_bench.data import check_minari_data
+    from ocean_bench.data.d4rl import check_d4rl_file, d4rl_path
 
     for task in sorted({sp.data.task for sp in specs if sp.data.source == "minari"}):
         check_minari_data(task)
+    for task in sorted({sp.data.task for sp in specs if sp.data.source == "d4rl"}):
+        if d4rl_path(task).exists():
+            check_d4rl_file(d4rl_path(task), task)
 
 
 def settings_line(spec) -> str:

@@ -167,6 +167,16 @@ def test_bad_maze_files_are_refused_with_one_line(tmp_path, monkeypatch):
     write_d4rl_maze(tmp_path / "bare.hdf5", d, infos=False)
     with pytest.raises(OceanBenchError, match="missing keys infos/goal, infos/qpos, infos/qvel"):
         read_d4rl(tmp_path / "bare.hdf5", TASK)
+    for name, needle in (("wide.hdf5", "expected (500, 4)"), ("bare.hdf5", "missing keys infos/goal")):
+        folder = tmp_path / f"d4rl-{name}"
+        folder.mkdir()
+        (tmp_path / name).rename(folder / d4rl_filename(TASK))
+        res = subprocess.run([sys.executable, "-m", "ocean_bench.cli", "run", "single", "--task", TASK, "--source",
+                              "d4rl", "--profile", "test", "--results", str(tmp_path / "results")],
+                             capture_output=True, text=True, env={**__import__("os").environ,
+                                                                 "D4RL_DATASET_DIR": str(folder)})
+        assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1 and needle in res.stderr
+        assert not (tmp_path / "results").exists()
     medium = [[1] * 8] + [[1, 0, 0, 1, 1, 0, 0, 1]] * 6 + [[1] * 8]
     for i, kwargs in enumerate(({"env_id": "PointMaze_Medium-v3"}, {"maze_map": medium},
                                 {"dataset_id": "D4RL/pointmaze/large-v2"})):

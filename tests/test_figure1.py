@@ -206,3 +206,17 @@ def test_the_committed_builtin_result_is_the_one_docs_state():
     assert set(rows) == set(labels)
     for label, i in labels.items():
         assert rows[label] == [e.text for e in grid.rows[i][1:]], label
+
+
+def test_status_flags_a_damaged_rollouts_file_and_the_run_stays_done(tmp_path):
+    import shutil
+
+    repo = Path(__file__).resolve().parents[1]
+    shutil.copytree(repo / "results" / "fig1-builtin", tmp_path / "fig1-builtin")
+    victim = sorted((tmp_path / "fig1-builtin" / "_rollouts").glob("*.parquet"))[0]
+    victim.write_bytes(victim.read_bytes()[:100])
+    res = subprocess.run([sys.executable, "-m", "ocean_bench.cli", "status", "fig1-builtin", "--results",
+                          str(tmp_path)], capture_output=True, text=True, cwd=repo, env={**__import__("os").environ,
+                                                                                         "COLUMNS": "300"})
+    assert res.returncode == 0, res.stderr
+    assert "3 done" in res.stdout and "Figure 1 leaves it out" in res.stdout + res.stderr

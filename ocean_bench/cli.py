@@ -31,6 +31,10 @@ console = Console()
 err_console = Console(stderr=True)
 
 
+NUMERICS_HELP = ("Numeric path: default (the libraries pick by CPU) | portable (MKL, ATen and oneDNN pinned to "
+                 "AVX2 and one torch thread unless asked: the same numbers on every x86-64 CPU with AVX2).")
+
+
 def _fail(exc: Exception) -> None:
     """One line on stderr (the text printed as it is, never read as markup), exit code 2."""
     err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
@@ -54,8 +58,9 @@ def _number_or(value: str, word: str, name: str) -> float | str:
 def run_single(
     task: str = typer.Option("hopper-random-v2", help="D4RL task name (e.g. hopper-medium-replay-v2) or Minari "
                                                       "dataset id (e.g. mujoco/hopper/simple-v0)."),
-    algo: str = typer.Option("mopo", help="Base algorithm."),
-    rollout: str = typer.Option("mbpo", help="Rollout strategy: mbpo | ocean | noise | truncation."),
+    algo: str = typer.Option("mopo", help="Base algorithm, or an installed agent plugin (`ocean-bench plugins`)."),
+    rollout: str = typer.Option("mbpo", help="Rollout strategy: mbpo | ocean | noise | truncation, or an "
+                                             "installed rollout plugin (`ocean-bench plugins`)."),
     seed: int = typer.Option(0),
     profile: str = typer.Option("smoke", help="paper | mini | evidence | smoke | ci | test."),
     source: str = typer.Option(None, help="Data source: builtin | d4rl | minari | auto (default: minari for a "
@@ -80,8 +85,19 @@ def run_single(
     penalty_coef: float = typer.Option(None, help="Override the per-task MOPO penalty coefficient."),
     results: Path = typer.Option(Path("results"), help="Results root."),
     device: str = typer.Option("cpu"),
+    numerics: str = typer.Option("default", help=NUMERICS_HELP),
+    rollout_param: list[str] = typer.Option(None, metavar="KEY=VALUE", help="A parameter of the rollout "
+                                            "plugin (repeatable), e.g. quantile=0.3."),
+    agent_param: list[str] = typer.Option(None, metavar="KEY=VALUE", help="A parameter of the agent plugin "
+                                          "(repeatable)."),
 ) -> None:
     """Train one run and write results/<suite>/runs/<run_id>.parquet."""
+    from ocean_bench import numerics as num
+
+    try:
+        num.apply(numerics)  # before torch loads
+    except OceanBenchError as exc:
+        _fail(exc)
     from ocean_bench.config import AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec, override
     from ocean_bench.data.tasks import is_minari_id
     from ocean_bench.profiles import apply_profile
@@ -96,12 +112,14 @@ def run_single(
             data=DataSpec(task=task, source=source),
             dynamics=DynamicsConfig(precision=dynamics_precision),
             agent=AgentConfig(algo=algo, rollout_length=rollout_length, penalty_coef=penalty_coef,
-                              precision=agent_precision),
-            rollout=RolloutConfig(strategy=rollout, n=n, delta=_number_or(delta, "random", "delta"),
+                              precision=agent_precision,
+                              params=plugin_params("agent", algo, agent_param or [])),
+            rollout=RolloutConfig(strategy=rollout, params=plugin_params("rollout", rollout, rollout_param or []),
+                                  n=n, delta=_number_or(delta, "random", "delta"),
                                   u_T=_number_or(u_t, "mean", "u-t"), selection=selection, estimator=estimator,
                                   lam=lam, model_precision=model_precision, noise_centre=noise_centre,
                                   uncertainty_scope=uncertainty_scope),
-            seed=seed, device=device)
+            seed=seed, device=device, numerics=numerics)
         spec = override(apply_profile(spec, profile), total_steps=steps)
         (spec,) = resolve_sources([spec])
         check_data([spec])
@@ -111,6 +129,10 @@ def run_single(
     console.print(f"[bold]{spec.run_id}[/]  " + escape(f"task={task} algo={algo} rollout={spec.rollout_name} "
                                                           f"profile={profile}"))
     console.print(escape(settings_line(spec)), highlight=False, soft_wrap=True)
+    if numerics == "portable":
+        import torch
+
+        torch.set_num_threads(num.PORTABLE_THREADS)
     columns = [TextColumn("{task.description:<9}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TimeRemainingColumn()]
     with Progress(*columns, console=console, disable=not sys.stdout.isatty()) as bar:
@@ -130,6 +152,28 @@ def run_single(
         f"done {spec.run_id}: normalized score {last.normalized_score_mean:.1f} "
         f"(std {last.normalized_score_std:.1f}, {int(last.eval_episodes)} episodes) after {int(last.step)} steps, "
         f"{last.wall_time_s:.0f}s -> {results / spec.suite / 'runs' / (spec.run_id + '.parquet')}")
+
+
+def plugin_params(kind: str, name: str, items: list[str]) -> tuple:
+    """``--rollout-param`` / ``--agent-param`` ``KEY=VALUE`` items -> (key, value) pairs, each value
+    read as its parameter's type; checked (names, types, ranges) when the config is built."""
+    from ocean_bench import plugins
+    from ocean_bench.config import ALGOS, ROLLOUTS, find_plugin
+
+    if not items:
+        return ()
+    flag = f"--{kind}-param"
+    if name in (ROLLOUTS if kind == "rollout" else ALGOS):
+        raise OceanBenchError(f"{flag}: {kind} {name!r} is built in and takes no plugin parameters")
+    cls = plugins.load(find_plugin(kind, name))
+    hints = plugins.param_hints(cls) if plugins.param_fields(cls) else {}
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise OceanBenchError(f"{flag} expects KEY=VALUE, got {item!r}")
+        out[key] = plugins.parse_value(value, hints[key]) if key in hints else value
+    return tuple(out.items())
 
 
 def check_data(specs) -> None:
@@ -177,6 +221,8 @@ def _cell_label(spec) -> str:
     default = RolloutConfig()
     diffs = [f"{k}={getattr(spec.rollout, k)}" for k in ("n", "delta", "u_T", "selection", "estimator", "lam")
              if getattr(spec.rollout, k) != getattr(default, k)]
+    # a plugin's parameters other than its defaults
+    diffs += [part for label in (spec.algo_label, spec.rollout_label) for part in label.split(" ")[1:]]
     return " ".join(diffs)
 
 
@@ -208,11 +254,19 @@ def run_suite(
     results: Path = typer.Option(Path("results"), help="Results root (shared by all nodes for --backend ray)."),
     device: str = typer.Option(None, help="cpu | cuda | cuda:N for every run (not part of run ids); default: "
                                           "the suite's (cpu)."),
+    numerics: str = typer.Option(None, help=NUMERICS_HELP + " Not part of run ids; default: the suite's "
+                                 "(defaults.numerics), else default."),
 ) -> None:
     """Run every run of a suite that is not done yet (finished runs are skipped, interrupted ones resume,
     damaged ones are moved to <results>/<suite>/_damaged/ and trained again), the seeds of each cell
     grouped into populations."""
-    from ocean_bench.schedule import group_populations, plan_threads, recorded_populations, run_state
+    from ocean_bench.schedule import (
+        group_populations,
+        plan_threads,
+        plugin_warnings,
+        recorded_populations,
+        run_state,
+    )
     from ocean_bench.schedule.local import threads_per_worker
     from ocean_bench.store import check_writable, move_aside
 
@@ -227,6 +281,7 @@ def run_suite(
         k = _population_size(population)
         if device is not None:
             specs = [dataclasses.replace(sp, device=device) for sp in specs]
+        specs = _with_numerics(specs, numerics)
     except OceanBenchError as exc:
         _fail(exc)
     if not specs:
@@ -251,9 +306,11 @@ def run_suite(
     # a run that resumes or is trained again keeps its recorded grouping and thread count by default
     pops, regrouped = recorded_populations(results, group_populations(todo, k), explicit=k is not None)
     pop_threads, rethreaded = plan_threads(results, pops, threads, threads_per_worker(workers))
-    for line in regrouped + rethreaded:
+    for line in regrouped + rethreaded + plugin_warnings(results, todo):
         _warn(line)
-    console.print(f"suite [bold]{escape(s.name)}[/] ({s.profile} profile): {len(specs)} runs, "
+    paths = sorted({sp.numerics for sp in specs})
+    console.print(f"suite [bold]{escape(s.name)}[/] ({s.profile} profile, {'/'.join(paths)} numerics): "
+                  f"{len(specs)} runs, "
                   f"{len(specs) - len(todo)} already done, {len(todo)} to run on {backend}"
                   + (f" in {_populations_line(pops)}" if todo else ""))
     if not todo:
@@ -266,6 +323,19 @@ def run_suite(
                          + (f"; see `ocean-bench status {suite}`" if failed else "")))
     if failed:
         raise typer.Exit(1)
+
+
+def _with_numerics(specs: list, numerics: str | None) -> list:
+    """``specs`` on the numeric path ``--numerics`` names (None: each spec's own); a one-line refusal
+    when one is portable and this CPU cannot run that path."""
+    from ocean_bench.numerics import check_cpu, check_name
+
+    if numerics is not None:
+        check_name(numerics)
+        specs = [dataclasses.replace(sp, numerics=numerics) for sp in specs]
+    if any(sp.numerics == "portable" for sp in specs):
+        check_cpu()
+    return specs
 
 
 def _population_size(value: str | None) -> int | None:
@@ -386,7 +456,8 @@ def _print_matrix(s, specs, pops: list[list]) -> None:
     total_steps = sum(sp.total_steps for sp in specs)
     dev = specs[0].device
 
-    rates = {p: rates_for_estimate(dev, p) for p in sorted(set(size.values()))}
+    path = specs[0].numerics if len({sp.numerics for sp in specs}) == 1 else "default"
+    rates = {p: rates_for_estimate(dev, p, path) for p in sorted(set(size.values()))}
 
     def cost(group) -> float:
         return sum(estimate_seconds(sp, size[sp.run_id], dev, rates[size[sp.run_id]][0]) for sp in group) / 3600
@@ -536,7 +607,11 @@ def regress(
                                                        junit.write_text(rg.junit_xml(verdicts, s.name))))
         except OceanBenchError as exc:
             _fail(exc)
-    table = Table(title=escape(f"regress {s.name} vs {baseline} (tolerance: max({abs_floor}, Welch {1 - alpha:.0%}))"))
+    modes = {v.mode for v in verdicts}
+    rule = {"exact": "exact: every cell's runs under the baseline's record, so the numbers must be equal",
+            "statistical": f"max({abs_floor}, Welch {1 - alpha:.0%}): runs under another record than the baseline's"}
+    table = Table(title=escape(f"regress {s.name} vs {baseline} (tolerance: "
+                               + "; ".join(rule[m] for m in sorted(modes)) + ")"))
     # the explored fraction (baseline -> current) only where a cell's rollouts explore
     explored = any(v.explored_baseline > 0 or v.explored_current > 0 for v in verdicts)
     for col in ("cell", "seeds", "baseline", "current", "delta", "tolerance", *(["explored"] * explored), "verdict"):
@@ -545,11 +620,14 @@ def regress(
     for v in verdicts:
         frac = "" if math.isnan(v.explored_baseline) else f"{v.explored_baseline:.2f}>{v.explored_current:.2f}"
         table.add_row(escape(v.label()), f"{v.n_current}/{v.n_baseline}", f"{v.baseline_mean:.2f}",
-                      f"{v.current_mean:.2f}", f"{v.delta:+.2f}", f"{v.tolerance:.2f}", *([frac] * explored),
+                      f"{v.current_mean:.2f}", f"{v.delta:+.2f}",
+                      "exact" if v.mode == "exact" else f"{v.tolerance:.2f}", *([frac] * explored),
                       f"[{colour.get(v.verdict, 'red')}]{v.verdict}[/]")
     console.print(table)
     bad = [v for v in verdicts if not v.ok]
-    console.print(f"{len(verdicts) - len(bad)} of {len(verdicts)} cells within tolerance")
+    exact = sum(v.mode == "exact" for v in verdicts)
+    console.print(f"{len(verdicts) - len(bad)} of {len(verdicts)} cells within tolerance ({exact} judged exactly, "
+                  f"{len(verdicts) - exact} by the statistical tolerance)")
     if damaged:
         _fail(OceanBenchError(f"{len(damaged)} run file(s) of suite {s.name} could not be read (named above); "
                               f"no verdict on them: rerun `ocean-bench run suite {suite}` to retrain them"))
@@ -585,6 +663,70 @@ def report(
         console.print(escape(str(f)), highlight=False, soft_wrap=True)
 
 
+@app.command("plugins")
+def plugins_cmd(
+    check: str = typer.Option(None, metavar="NAME", help="Run the rules every built-in passes (seed p of a "
+                              "population as alone; no host reads in a rollout; a resume gives the same "
+                              "numbers) on plugin NAME, and print which hold."),
+    param: list[str] = typer.Option(None, metavar="KEY=VALUE", help="With --check: a parameter of the plugin "
+                                    "(repeatable; default: its defaults)."),
+) -> None:
+    """The installed plugins (entry points ocean_bench.rollouts and ocean_bench.agents): name, kind,
+    distribution and version, parameters with defaults, and the --check status. A plugin that cannot be
+    used is listed with its error; it fails only the runs that use it."""
+    from rich.table import Table
+
+    from ocean_bench import plugins
+    from ocean_bench.config import ALGOS, ROLLOUTS, check_like
+    from ocean_bench.plugin_check import RULES, read_status, run_check
+
+    if check is not None:
+        try:
+            kinds = [k for k in plugins.GROUPS if any(p.name == check for p in plugins.declared(k))]
+            params = plugin_params(kinds[0], check, param or []) if kinds else ()
+            kind, outcome = run_check(check, params)
+        except OceanBenchError as exc:
+            _fail(exc)
+        for rule in RULES:
+            ok = outcome[rule] == "pass"
+            console.print(f"[{'green' if ok else 'red'}]{'holds' if ok else 'fails'}[/] {rule}"
+                          + ("" if ok else escape(f": {outcome[rule][len('fail: '):]}")), highlight=False,
+                          soft_wrap=True)
+        held = sum(v == "pass" for v in outcome.values())
+        console.print(escape(f"{kind} plugin {check}: {held} of {len(RULES)} rules hold"))
+        if held < len(RULES):
+            raise typer.Exit(1)
+        return
+    status = read_status()
+    table = Table(title="ocean-bench plugins")
+    for col in ("name", "kind", "distribution", "parameters (defaults)", "check", "problem"):
+        table.add_column(col, overflow="fold")
+    rows = 0
+    for kind in plugins.GROUPS:
+        for p in plugins.declared(kind):
+            rows += 1
+            problem, params, checked = "", "", "not run"
+            try:
+                plugins.find(kind, p.name, ROLLOUTS if kind == "rollout" else ALGOS)  # a duplicate, a built-in's name
+                cls = plugins.load(p)
+                if kind == "agent":
+                    check_like(p)
+                params = ", ".join(f"{k}={v!r}" for k, v in plugins.param_defaults(cls).items()) or "none"
+                rec = status.get(f"{kind}:{p.name}")
+                if rec:
+                    held = sum(v == "pass" for v in rec["rules"].values())
+                    fresh = (rec.get("identity"), rec.get("source_sha256")) == (p.identity,
+                                                                                plugins.source_digest(cls))
+                    checked = f"{held}/{len(rec['rules'])} hold" + ("" if fresh else " (for other code: run again)")
+            except OceanBenchError as exc:
+                problem = str(exc)
+            table.add_row(escape(p.name), kind, escape(p.identity), escape(params), checked, escape(problem))
+    if not rows:
+        console.print("no plugins installed (entry-point groups: " + ", ".join(plugins.GROUPS.values()) + ")")
+        return
+    console.print(table)
+
+
 #: the largest ``bench --population`` (its networks are allocated at once)
 MAX_BENCH_POPULATION = 1024
 
@@ -593,6 +735,11 @@ MAX_BENCH_POPULATION = 1024
 def bench(
     seconds: float = typer.Option(0.7, help="Measuring time per item, in 5 windows whose median counts."),
     population: int = typer.Option(8, help="The population size measured beside P = 1 (CUDA: twice this)."),
+    numerics: str = typer.Option("default", help="The numeric path measured: default | portable (measured in a "
+                                 "child process on that path, at one torch thread)."),
+    compare_numerics: bool = typer.Option(False, "--compare-numerics", help="Measure the default and the portable "
+                                          "path side by side, both at the portable path's one torch thread, and "
+                                          "print each rate's portable/default ratio."),
 ) -> None:
     """Throughput on this machine (CPU, and CUDA when present): agent updates in seed-steps/s for a
     single seed and for a population (seeds batched in one process); OfflineRL-Kit's reference rates
@@ -601,27 +748,36 @@ def bench(
     from rich.table import Table
 
     from ocean_bench.config import check_range
-    from ocean_bench.estimate import HIGH_LOAD, REFERENCE, keep_rates, load_per_core, measured_rates
+    from ocean_bench.estimate import HIGH_LOAD, REFERENCE, keep_rates, load_per_core, measured_rates_on
+    from ocean_bench.numerics import PORTABLE_THREADS, check_cpu, check_name
 
     try:
         check_range("--seconds", seconds, "> 0")
         check_range("--population", population, f"[1, {MAX_BENCH_POPULATION}]")
+        check_name(numerics)
+        if numerics == "portable" or compare_numerics:
+            check_cpu()
     except OceanBenchError as exc:
         _fail(exc)
-    columns = [("cpu", 1), ("cpu", population)]
+    paths = ["default", "portable"] if compare_numerics else [numerics]
+    if "portable" in paths:  # the same thread count on both sides of a ratio, and in the kept rates' key
+        torch.set_num_threads(PORTABLE_THREADS)
+    columns = [("cpu", p, path) for p in (1, population) for path in paths]
     if torch.cuda.is_available():
-        columns += [("cuda", 1), ("cuda", 2 * population)]
+        columns += [("cuda", 1, "default"), ("cuda", 2 * population, "default")]
     table = Table(title=f"ocean-bench throughput (walker2d sizes, batch 256 per seed; torch {torch.__version__}, "
                         f"{torch.get_num_threads()} CPU threads)")
     table.add_column("item")
-    for dev, p in columns:
-        table.add_column(f"{dev} P={p}")
+    for dev, p, path in columns:
+        table.add_column(f"{dev} P={p}" + (f" {path}" if len(paths) > 1 or path != "default" else ""))
+        if compare_numerics and path == "portable":
+            table.add_column(f"P={p} portable/default")
     table.add_column("OfflineRL-Kit (reference, 2-core CPU, one seed)")
     load = load_per_core()
-    rates = {(d, p): measured_rates(d, seconds, population=p) for d, p in columns}
+    rates = {(d, p, path): measured_rates_on(path, d, seconds, population=p) for d, p, path in columns}
     load = max(load, load_per_core())
-    for (d, p), r in rates.items():
-        kept = keep_rates(d, p, r, load)
+    for (d, p, path), r in rates.items():
+        kept = keep_rates(d, p, r, load, path)
     labels = {"sac_steps_per_s": "SAC update, seed-steps/s",
               "sac_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
               "combo_steps_per_s": "COMBO update, seed-steps/s",
@@ -635,7 +791,11 @@ def bench(
               "model_rows_bf16_per_s": "  same, bf16 matmuls (opt-in: rollout.model_precision)"}
     for key, label in labels.items():
         per_seed = key.endswith("_steps_per_s") and not key.startswith("dynamics")
-        cells = [f"{rates[(d, p)][key] * (p if per_seed else 1):,.0f}" for d, p in columns]
+        cells = []
+        for d, p, path in columns:
+            cells.append(f"{rates[(d, p, path)][key] * (p if per_seed else 1):,.0f}")
+            if compare_numerics and path == "portable":
+                cells.append(f"{rates[(d, p, path)][key] / rates[(d, p, 'default')][key]:.2f}")
         ref = REFERENCE.get(key.replace("_bf16", "")) if "bf16" not in key else None
         table.add_row(label, *cells, f"{ref:,.0f}" if ref else "")
     console.print(table)

@@ -154,11 +154,12 @@ def rates_path() -> Path:
     return cache_dir() / "rates.json"
 
 
-def _rates_key(device: str, population: int) -> str:
-    """Kept rates belong to one device, population, thread count, CPU model and torch version."""
+def _rates_key(device: str, population: int, numerics: str = "default") -> str:
+    """Kept rates belong to one device, population, thread count, CPU model, torch version and numeric path."""
     from ocean_bench.record import cpu_model
 
-    return f"{device}|P={population}|threads={torch.get_num_threads()}|{cpu_model()}|torch {torch.__version__}"
+    path = "" if numerics == "default" else f"|numerics={numerics}"
+    return f"{device}|P={population}|threads={torch.get_num_threads()}|{cpu_model()}|torch {torch.__version__}{path}"
 
 
 def _read_kept() -> dict:
@@ -170,19 +171,19 @@ def _read_kept() -> dict:
     return kept if isinstance(kept, dict) else {}
 
 
-def keep_rates(device: str, population: int, rates: dict[str, float], load: float) -> Path:
-    """Keep ``rates`` (measured now at this thread count, at ``load`` per core) for later dry runs."""
+def keep_rates(device: str, population: int, rates: dict[str, float], load: float, numerics: str = "default") -> Path:
+    """Keep ``rates`` (measured now on ``numerics`` at this thread count, at ``load`` per core) for later dry runs."""
     kept = _read_kept()
-    kept[_rates_key(device, population)] = {"rates": rates, "measured": time.strftime("%Y-%m-%d %H:%M"),
+    kept[_rates_key(device, population, numerics)] = {"rates": rates, "measured": time.strftime("%Y-%m-%d %H:%M"),
                                             "torch_threads": torch.get_num_threads(), "load_per_core": load}
     write_atomic(rates_path(), lambda tmp: tmp.write_text(json.dumps(kept, indent=2, sort_keys=True)))
     return rates_path()
 
 
-def kept_rates(device: str, population: int) -> dict | None:
-    """The entry ``bench`` kept for this device, population, thread count, CPU and torch; None if none is
-    kept or it is not a full set of positive rates."""
-    entry = _read_kept().get(_rates_key(device, population))
+def kept_rates(device: str, population: int, numerics: str = "default") -> dict | None:
+    """The entry ``bench`` kept for this device, population, thread count, CPU, torch and numeric path; None
+    if none is kept or it is not a full set of positive rates."""
+    entry = _read_kept().get(_rates_key(device, population, numerics))
     try:
         rates = {k: float(v) for k, v in entry["rates"].items()}
         ok = set(RATE_KEYS) <= set(rates) and all(math.isfinite(v) and v > 0 for v in rates.values())
@@ -191,18 +192,41 @@ def kept_rates(device: str, population: int) -> dict | None:
         return None
 
 
-def rates_for_estimate(device: str = "cpu", population: int = 1) -> tuple[dict[str, float], str]:
-    """The rates a cost estimate uses and a line saying where they came from: those ``bench`` kept, else
-    measured now (not kept: a dry run may run on a busy machine), flagged when the load was high."""
-    entry = kept_rates(device, population)
+def measured_rates_on(numerics: str, device: str = "cpu", seconds: float = 0.7, population: int = 1) -> dict:
+    """:func:`measured_rates` on the numeric path ``numerics``: here for ``default``; for ``portable`` here
+    when this process is portable, else in a portable child process (:func:`ocean_bench.numerics.call_portable`,
+    at its one thread)."""
+    from ocean_bench.numerics import call_portable
+
+    if numerics == "default":
+        return measured_rates(device, seconds, population=population)
+    return call_portable(_measured_rates_portable, device, seconds, population)
+
+
+def _measured_rates_portable(device: str, seconds: float, population: int, progress=None) -> dict:
+    return measured_rates(device, seconds, population=population)
+
+
+def rates_for_estimate(device: str = "cpu", population: int = 1,
+                       numerics: str = "default") -> tuple[dict[str, float], str]:
+    """The rates a cost estimate uses and a line saying where they came from: those ``bench`` kept for the
+    runs' numeric path ``numerics``, else measured now on this process's path (not kept: a dry run may run
+    on a busy machine), flagged when the load was high or the path is not the runs'."""
+    from ocean_bench.numerics import current
+
+    entry = kept_rates(device, population, numerics)
     if entry is not None:
         return entry["rates"], (f"rates kept by `ocean-bench bench` on {entry['measured']} at "
-                                f"{entry['torch_threads']} torch threads, load {entry['load_per_core']:.2f} per core")
+                                f"{entry['torch_threads']} torch threads, load {entry['load_per_core']:.2f} per core"
+                                + ("" if numerics == "default" else f", {numerics} numerics"))
     before = load_per_core()
     rates = measured_rates(device, population=population)
     load = max(before, load_per_core())
     line = (f"rates measured now at {torch.get_num_threads()} torch threads (none kept: `ocean-bench bench` on an "
             "idle machine keeps them)")
+    if numerics != current():
+        line += (f"; on the {current()} numeric path, not the runs' {numerics} (`ocean-bench bench --numerics "
+                 f"{numerics}` keeps that path's rates)")
     if load >= HIGH_LOAD:
         line += f"; the load was high ({load:.2f} per core), so the estimate is too high"
     return rates, line
@@ -220,7 +244,8 @@ def estimate_seconds(spec: RunSpec, population: int = 1, device: str = "cpu",
     rows of every refill (every slot of every step: rollouts compute all B x h rows, so early
     terminations save nothing) at the rates of the run's precisions. A model-free baseline: its
     gradient steps only (its own rate, fp32). ``rates``: default :func:`rates_for_estimate`'s."""
-    from ocean_bench.config import MODEL_FREE
+    from ocean_bench.config import MODEL_FREE, base_algo
+    from ocean_bench.rollout import strategy_class
     from ocean_bench.train import resolved_settings
 
     rates = rates if rates is not None else rates_for_estimate(device, population)[0]
@@ -228,13 +253,14 @@ def estimate_seconds(spec: RunSpec, population: int = 1, device: str = "cpu",
         return spec.total_steps / rates[f"{spec.agent.algo}_steps_per_s"] / population
     settings = resolved_settings(spec)
     bf16 = "_bf16" if spec.agent.precision == "bf16" else ""
-    step_rate = rates[f"combo{bf16}_steps_per_s" if spec.agent.algo == "combo" else f"sac{bf16}_steps_per_s"]
+    algo = base_algo(spec.agent.algo)  # an agent plugin: the rate of the algorithm it is ``like``
+    step_rate = rates[f"combo{bf16}_steps_per_s" if algo == "combo" else f"sac{bf16}_steps_per_s"]
     seconds = spec.total_steps / step_rate / population
-    if spec.agent.algo == "rambo":
+    if algo == "rambo":
         dyn_rate = rates["dynamics_bf16_steps_per_s" if spec.dynamics.precision == "bf16" else "dynamics_steps_per_s"]
         seconds += spec.total_steps / spec.agent.adv_update_freq * spec.agent.adv_steps / dyn_rate
     refills = spec.total_steps / settings["rollout_freq"]
-    rows_per_state = spec.rollout.n + 1 if spec.rollout.strategy == "ocean" else 1
+    rows_per_state = strategy_class(spec.rollout.strategy).rows_per_state(spec.rollout)
     rows = refills * spec.agent.rollout_batch_size * settings["rollout_length"] * rows_per_state
     row_rate = rates["model_rows_bf16_per_s" if spec.rollout.model_precision == "bf16" else "model_rows_per_s"]
     return seconds + rows / row_rate

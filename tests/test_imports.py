@@ -37,11 +37,11 @@ ROOT = Path(ocean_bench.__file__).resolve().parent
 
 #: module-name prefixes per layer above the leaves, bottom up; a prefix covers its submodules
 LAYERS = (
-    ("ocean_bench.config",),
+    ("ocean_bench.config", "ocean_bench.record"),
     ("ocean_bench.data", "ocean_bench.envs", "ocean_bench.evaluate", "ocean_bench.dynamics", "ocean_bench.rollout",
      "ocean_bench.profiles", "ocean_bench.buffer", "ocean_bench.population", "ocean_bench.maze"),
     ("ocean_bench.agents",),
-    ("ocean_bench.behaviour_policy", "ocean_bench.train"),
+    ("ocean_bench.behaviour_policy", "ocean_bench.train", "ocean_bench.plugin_check"),
     ("ocean_bench.suites", "ocean_bench.estimate", "ocean_bench.schedule", "ocean_bench.report",
      "ocean_bench.regress"),
     ("ocean_bench.cli_data",),

@@ -52,8 +52,8 @@ def figure_rollouts(cfg: RolloutConfig, policy, penalty_estimator: str, model, d
     starts = sample(n, rng)                                       # (P, N, D)
     shown = sample(DATASET_ROWS, rng)                             # (P, DATASET_ROWS, D)
     act_dim = dataset_act.shape[1]
-    plain = MBPORollout(replace(cfg, strategy="mbpo"), horizon, penalty_estimator)
-    ocean = OceanRollout(replace(cfg, strategy="ocean"), horizon, penalty_estimator)
+    plain = MBPORollout(replace(cfg, strategy="mbpo", params=(), plugin=""), horizon, penalty_estimator)
+    ocean = OceanRollout(replace(cfg, strategy="ocean", params=(), plugin=""), horizon, penalty_estimator)
     ocean.prepare(model, dataset_obs, dataset_act)
     runs = {"policy": (plain, policy), "random": (plain, uniform_policy(act_dim)), "ocean": (ocean, policy)}
     P, N, D = starts.shape

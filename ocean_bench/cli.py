@@ -230,13 +230,19 @@ def check_machine_bounds(backend: str, workers: int, threads: int | None) -> Non
 
 
 def check_data(specs) -> None:
-    """One-line error, before anything is written, when a Minari dataset the specs read is absent or unusable."""
+    """One-line error, before anything is written, when a Minari dataset the specs read is absent or unusable,
+    or a D4RL file that is there has a layout (keys, shapes; a maze file's ``infos/*``) not its task's (a
+    missing D4RL file fails its own run, as before)."""
     from ocean_bench.data import check_minari_data
+    from ocean_bench.data.d4rl import check_d4rl_file, d4rl_path
     from ocean_bench.data.tasks import get_task
 
     for task in sorted({sp.data.task for sp in specs if sp.data.source == "minari"}):
         get_task(task)  # an unknown or unsupported id, before its data are looked for
         check_minari_data(task)
+    for task in sorted({sp.data.task for sp in specs if sp.data.source == "d4rl"}):
+        if d4rl_path(task).exists():
+            check_d4rl_file(d4rl_path(task), task)
 
 
 def settings_line(spec) -> str:
@@ -253,7 +259,10 @@ def settings_line(spec) -> str:
     given = {"rollout_length": a.rollout_length, "penalty_coef": a.penalty_coef, "cql_weight": a.cql_weight,
              "adv_weight": a.adv_weight}
     src = st.get("hparams_from")
-    where = (f"OfflineRL-Kit's {src} row" if src else "the algorithm's default")
+    from ocean_bench.data.tasks import is_maze
+
+    who = "ocean-bench's (not given by the paper)" if src and is_maze(src) else "OfflineRL-Kit's"
+    where = (f"{who} {src} row" if src else "the algorithm's default")
     given_keys = [k for k in keys if given.get(k) is not None]
     if given_keys:
         where += f"; {', '.join(given_keys)} set by the run"

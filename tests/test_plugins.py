@@ -96,7 +96,7 @@ def test_a_broken_plugin_breaks_only_its_own_runs(example, tmp_path, monkeypatch
     from ocean_bench import estimate
     from ocean_bench.config import AgentConfig, RolloutConfig, RunSpec
 
-    monkeypatch.setattr(estimate, "rates_for_estimate", lambda dev, p: (FIXED_RATES, "fixed rates"))
+    monkeypatch.setattr(estimate, "rates_for_estimate", lambda dev, p, numerics="default": (FIXED_RATES, "fixed rates"))
     ok = _suite(tmp_path, '[[matrix]]\ntask = "hopper-random-v2"\nalgo = ["mopo", "mopo_std"]\n'
                           'rollout = ["mbpo", "cautious"]\n"rollout.cautious.quantile" = 0.3\n')
     out = runner.invoke(app, ["run", "suite", str(ok), "--dry-run"], env={"COLUMNS": "200"})

@@ -387,6 +387,7 @@ def test_a_dry_run_uses_the_kept_rates_and_says_where_they_came_from(tmp_path, m
 
     monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path))
     estimate.keep_rates("cpu", 1, _fake_rates(100.0), load=0.05)
+    estimate.keep_rates("cpu", 1, _fake_rates(80.0), load=0.05, numerics="portable")  # kept apart per path
 
     def no_measuring(*a, **k):
         raise AssertionError("a dry run measured though rates are kept")
@@ -396,9 +397,12 @@ def test_a_dry_run_uses_the_kept_rates_and_says_where_they_came_from(tmp_path, m
     rates, line = estimate.rates_for_estimate("cpu", 1)
     assert rates == _fake_rates(100.0)
     assert "kept by `ocean-bench bench`" in line and "load 0.05 per core" in line
-    res = CliRunner().invoke(app, ["run", "suite", "smoke", "--dry-run", "--population", "1"])
+    rates, line = estimate.rates_for_estimate("cpu", 1, "portable")
+    assert rates == _fake_rates(80.0) and "portable numerics" in line
+    res = CliRunner().invoke(app, ["run", "suite", "smoke", "--dry-run", "--population", "1"])  # a portable suite
     assert res.exit_code == 0, res.output
     assert "P = 1: rates kept by `ocean-bench bench`" in " ".join(res.output.split())
+    assert "portable numerics" in " ".join(res.output.split())
 
 
 def test_a_dry_run_measures_only_when_none_are_kept_and_flags_a_high_load(tmp_path, monkeypatch):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 import sys
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, inside
 
 data_app = typer.Typer(help="List, inspect, fetch and generate datasets (D4RL files, Minari datasets, built-in).",
                        no_args_is_help=True)
@@ -79,7 +80,7 @@ def data_list(
     from ocean_bench.data.dataset import cache_dir
     from ocean_bench.data.minari import minari_id, minari_present, minari_root, summarize_minari
     from ocean_bench.data.policy_data import policy_key
-    from ocean_bench.data.tasks import all_task_names, get_task
+    from ocean_bench.data.tasks import BUILTIN_MAZE_REFERENCE, all_task_names, get_task, is_maze
 
     table = Table(title="datasets (score: mean D4RL-normalized return of the data's own episodes)",
                   box=box.SIMPLE_HEAD, pad_edge=False, padding=(0, 1, 0, 0),
@@ -114,15 +115,16 @@ def data_list(
             rows.append((source, "yes", f"{s.transitions:,}", f"{s.episodes:,}", _fmt_score(info, s), where))
         cached = _builtin_summaries(task)
         missing = builtin_missing(task)
-        key = None if missing or info.kind == "random" else policy_key(task)
+        key = None if missing or info.kind == "random" or is_maze(task) else policy_key(task)
+        binfo = info.scored_with(BUILTIN_MAZE_REFERENCE.get(task))  # the maze's own data: its own references
         for s in cached:
             if isinstance(s, OceanBenchError):
                 problems.append(str(s))
                 rows.append(("builtin", "[red]unreadable[/]", "-", "-", "-", ""))
             else:  # a policy dataset made from other snapshots than the shipped ones is stale
-                stale = info.kind != "random" and not Path(s.path).stem.endswith(f"-p{key}")
+                stale = key is not None and not Path(s.path).stem.endswith(f"-p{key}")
                 rows.append(("builtin", "[yellow]stale[/]" if stale else "cached", f"{s.transitions:,}",
-                             f"{s.episodes:,}", _fmt_score(info, s), Path(s.path).name))
+                             f"{s.episodes:,}", _fmt_score(binfo, s), Path(s.path).name))
         full = None if missing else builtin_path(task).name
         rec = recorded.get(full) if full else None
         if rec and not any(Path(s.path).name == full for s in cached if not isinstance(s, OceanBenchError)):
@@ -147,7 +149,7 @@ def _ref_text(ref: dict | None) -> str:
 def minari_facts(dataset_id: str) -> tuple[dict, list[str]]:
     """What ``data list`` and ``data info`` show of a local Minari dataset ({id, env, steps, episodes,
     ref, eval_env}, each a string) and its problems (warnings, one line each). Never raises."""
-    from ocean_bench.data.minari import env_spec_problem, minari_data_dir, read_metadata
+    from ocean_bench.data.minari import check_layout, env_spec_problem, minari_data_dir, read_metadata
     from ocean_bench.data.tasks import get_task, recorded_env_spec, score_reference
     from ocean_bench.envs import eval_env_spec
 
@@ -174,6 +176,7 @@ def minari_facts(dataset_id: str) -> tuple[dict, list[str]]:
         if spec is None and problem is None:
             problems.append(f"Minari dataset {dataset_id}: metadata.json records no env_spec; runs evaluate on "
                             f"{env.env_id}")
+        check_layout(dataset_id)  # the data file, empty episodes, wrong action sizes: not only the metadata
     except OceanBenchError as exc:
         problems.append(f"{exc}; a run on it is refused")
     return facts, problems
@@ -232,7 +235,8 @@ def data_info(
                   f"timeouts {int(ds.timeouts.sum()):,}", highlight=False)
     console.print(f"episode return mean {returns.mean():.1f}  std {returns.std():.1f}  min {returns.min():.1f}  "
                   f"max {returns.max():.1f}", highlight=False)
-    ref = ("D4RL ref min/max" if scored.reference == "d4rl" else "the dataset's Minari ref_min_score/ref_max_score")
+    ref = {"d4rl": "D4RL ref min/max", "ocean_bench": "ocean-bench's env's ref min/max (random, controller)"}.get(
+        scored.reference, "the dataset's Minari ref_min_score/ref_max_score")
     console.print(f"normalized score ({ref} {scored.ref_min:g} / {scored.ref_max:g}) mean {scores.mean():.1f}  "
                   f"min {scores.min():.1f}  max {scores.max():.1f}", highlight=False)
     for key, value in ds.meta.items():
@@ -240,6 +244,20 @@ def data_info(
             console.print(f"{key}: {value}", highlight=False, soft_wrap=True)
     if ds.source == "minari":
         _print_minari(ds)
+    if info.env == "maze2d":
+        _print_maze_cells(ds)
+
+
+def _print_maze_cells(ds) -> None:
+    """How many observations lie in each free cell of the maze (and how many in none)."""
+    from ocean_bench.maze import cell_counts, cells
+
+    counts = cell_counts(ds.observations[:, :2])
+    visited = sum(v > 0 for v in counts.values())
+    outside = len(ds) - sum(counts.values())
+    console.print(f"x-y cells (row, column) visited: {visited} of {len(cells())} free cells; "
+                  + ", ".join(f"{c}: {n:,}" for c, n in counts.items()) + f"; in no free cell: {outside:,}",
+                  highlight=False, soft_wrap=True)
 
 
 def _print_minari(ds) -> None:
@@ -270,8 +288,12 @@ def data_fetch(
     own client (the `minari` extra)."""
     from ocean_bench.data.d4rl import d4rl_dir, d4rl_filename
     from ocean_bench.data.fetch import BASE_URL, check_base_url, d4rl_url, fetch_d4rl, fetch_minari
-    from ocean_bench.data.tasks import is_minari_id
+    from ocean_bench.data.tasks import check_task_id, is_minari_id
 
+    try:
+        check_task_id(task)
+    except OceanBenchError as exc:
+        _fail(exc)
     if is_minari_id(task):
         try:
             if base_url is not None:
@@ -321,19 +343,24 @@ def data_export(
     from ocean_bench.config import DataSpec
     from ocean_bench.data import load_dataset
     from ocean_bench.data.minari_export import default_export_id, export_minari
-    from ocean_bench.data.tasks import MINARI_ID, get_task, minari_root
+    from ocean_bench.data.tasks import MINARI_ID, get_task, is_minari_id, minari_root
     from ocean_bench.envs import eval_env_spec
 
+    root, did = None, None
     try:
         if fmt != "minari":
             raise OceanBenchError(f"--format must be minari, got {fmt!r}")
         info = get_task(task)
+        if size is not None and (source in ("d4rl", "minari") or is_minari_id(task)):
+            raise OceanBenchError(f"--size is for built-in data (--source builtin); {task}'s "
+                                  f"{'minari' if is_minari_id(task) else source} dataset is exported whole")
         if dataset_id is not None and not MINARI_ID.match(dataset_id):
-            raise OceanBenchError(f"--id {dataset_id!r} is not a Minari dataset id (namespace/name-vN)")
+            raise OceanBenchError(f"--id {dataset_id!r} is not a Minari dataset id (namespace/name-vN; no part may "
+                                  "be '.' or '..')")
         root = out if out is not None else minari_root()
         ds = load_dataset(DataSpec(task=task, source=source, size=size, seed=seed), rebuild=True)
         did = dataset_id or default_export_id(task, ds.source)
-        if (root / did).exists():
+        if inside(root, did).exists():
             raise OceanBenchError(f"{root / did} already exists; remove it or choose another --id")
         env = eval_env_spec(task, ds.source, ds.meta.get("env_spec"))
         ref = ds.meta.get("score_reference")
@@ -345,10 +372,15 @@ def data_export(
         data_dir = export_minari(ds, did, root, env.env_id, env.kwargs, (lo, hi), note, author, author_email)
     except OceanBenchError as exc:
         _fail(exc)
+    except KeyboardInterrupt:
+        err_console.print(escape(f"interrupted: nothing was written at {root / did}" if did else
+                                 "interrupted before anything was written"), highlight=False, soft_wrap=True)
+        raise typer.Exit(130) from None
     console.print(escape(f"wrote {did} ({len(ds):,} transitions, fingerprint {ds.fingerprint}, env {env.env_id}, "
                          f"ref scores [{lo:g}, {hi:g}]) -> {data_dir}"), highlight=False, soft_wrap=True)
     if out is not None and root.resolve() != minari_root().resolve():
-        console.print(escape(f"run on it with MINARI_DATASETS_PATH={root} ocean-bench run single --task {did}"),
+        console.print(escape(f"run on it with MINARI_DATASETS_PATH={shlex.quote(str(root))} ocean-bench run single "
+                             f"--task {shlex.quote(did)}"),
                       highlight=False, soft_wrap=True)
 
 
@@ -373,7 +405,8 @@ def _step_progress(total: int, description: str):
 
 @data_app.command("generate")
 def data_generate(
-    task: str = typer.Argument(..., help="D4RL task name (e.g. hopper-medium-replay-v2), or 'all' for all 15."),
+    task: str = typer.Argument(..., help="D4RL task name (e.g. hopper-medium-replay-v2, maze2d-umaze-v1), or "
+                                         "'all' for all 16."),
     size: int = typer.Option(None, help="Transitions (whole episodes for policy data; default: the full size)."),
     seed: int = typer.Option(0, help="Generation seed."),
     record_fingerprint: bool = typer.Option(
@@ -388,7 +421,7 @@ def data_generate(
     from ocean_bench.data import builtin
     from ocean_bench.data.builtin import builtin_missing, builtin_path, load_builtin
     from ocean_bench.data.policy_data import default_size
-    from ocean_bench.data.tasks import all_task_names, get_task
+    from ocean_bench.data.tasks import all_task_names, get_task, is_maze
 
     try:
         check_range("--size", size, RANGES["data.size"])
@@ -409,7 +442,7 @@ def data_generate(
             info = get_task(name)
             path = builtin_path(name, size, seed)
             cached = path.exists()
-            total = size or (1_000_000 if info.kind == "random" else default_size(name))
+            total = size or (1_000_000 if info.kind == "random" or is_maze(name) else default_size(name))
             bar, advance = _step_progress(total, name)
             with bar:
                 ds = load_builtin(name, size, seed, progress=advance, rebuild=rebuild)
@@ -418,7 +451,7 @@ def data_generate(
             status = builtin.FINGERPRINT_STATUS[builtin.fingerprint_matches(path, ds)]
         except OceanBenchError as exc:
             _fail(exc)
-        scores = info.normalize(ds.episode_returns())
+        scores = info.scored_with(ds.meta.get("score_reference")).normalize(ds.episode_returns())
         console.print(f"{name}: {'cached' if cached else 'generated'}  {len(ds):,} transitions  "
                       f"{len(scores):,} episodes  normalized score {scores.mean():.1f}  fingerprint {ds.fingerprint} "
                       f"({'recorded now' if record_fingerprint else status})", highlight=False, soft_wrap=True)

@@ -87,7 +87,8 @@ HASHED_IF_CHANGED = {"dynamics.precision": "fp32", "agent.precision": "fp32",
                      "agent.td3bc_normalize_states": True, "agent.iql_expectile": 0.7, "agent.iql_beta": 3.0,
                      "agent.iql_adv_max": 100.0, "agent.iql_actor_lr": 3e-4, "agent.iql_value_lr": 3e-4,
                      "agent.iql_reward_scaling": True, "rollout.params": (), "rollout.plugin": "",
-                     "agent.params": (), "agent.plugin": ""}
+                     "agent.params": (), "agent.plugin": "", "rollout.figure_horizon": None,
+                     "rollout.figure_states": 200}
 
 
 def check_precision(what: str, value: str) -> None:
@@ -107,23 +108,25 @@ def check_choice(what: str, value, allowed: tuple, none_ok: bool = False) -> Non
 #: is checked element by element; a word (delta "random", u_T "mean") is checked by its section.
 RANGES = {
     # sizes that allocate have an upper bound, named in the error: data.size 5x the largest D4RL set (2M),
-    # rollout.n 100x the paper's 10 (a rollout step holds B x (n + 1) rows)
+    # rollout.n 100x the paper's 10 (a rollout step holds B x (n + 1) rows), network widths 16x the paper's 256
     "data.size": "[1, 10000000]", "data.seed": ">= 0",
-    "dynamics.num_members": ">= 1", "dynamics.num_elites": ">= 1", "dynamics.hidden": ">= 1",
+    "dynamics.num_members": ">= 1", "dynamics.num_elites": ">= 1", "dynamics.hidden": "[1, 4096]",
     "dynamics.weight_decay": ">= 0", "dynamics.lr": "> 0", "dynamics.batch_size": ">= 1",
     "dynamics.holdout_ratio": "(0, 1)", "dynamics.max_holdout": ">= 1", "dynamics.patience": ">= 1",
     "dynamics.max_epochs": ">= 1", "dynamics.logvar_loss_coef": ">= 0",
     "agent.actor_lr": "> 0", "agent.critic_lr": "> 0", "agent.alpha_lr": "> 0", "agent.gamma": "[0, 1]",
-    "agent.tau": "(0, 1]", "agent.batch_size": ">= 1", "agent.hidden": ">= 1", "agent.penalty_coef": ">= 0",
+    "agent.tau": "(0, 1]", "agent.batch_size": ">= 1", "agent.hidden": "[1, 4096]", "agent.penalty_coef": ">= 0",
     "agent.rollout_length": ">= 1", "agent.rollout_freq": ">= 1", "agent.rollout_batch_size": ">= 1",
     "agent.model_retain_rollouts": ">= 1", "agent.real_ratio": "[0, 1]", "agent.cql_weight": ">= 0",
-    "agent.cql_temperature": "> 0", "agent.num_repeat_actions": ">= 1", "agent.combo_critic_hidden": ">= 1",
+    "agent.cql_temperature": "> 0", "agent.num_repeat_actions": ">= 1", "agent.combo_critic_hidden": "[1, 4096]",
     "agent.cql_alpha_lr": "> 0", "agent.adv_weight": ">= 0", "agent.adv_update_freq": ">= 0",
     "agent.adv_steps": ">= 1", "agent.adv_batch_size": ">= 1", "agent.adv_rollout_length": ">= 1",
     "agent.adv_lr": "> 0", "agent.bc_epochs": ">= 0", "agent.bc_batch_size": ">= 1", "agent.bc_lr": "> 0",
-    "agent.squash_eps": ">= 0", "agent.combo_actor_hidden": ">= 1", "agent.policy_freq": ">= 1",
+    "agent.squash_eps": ">= 0", "agent.combo_actor_hidden": "[1, 4096]", "agent.policy_freq": ">= 1",
     "agent.iql_expectile": "(0, 1)",
     "rollout.n": "[1, 1000]", "rollout.delta": "> 0", "rollout.u_T": ">= 0", "rollout.lam": "> 0",
+    # Figure 1's rollouts after training: N start states x H steps x 3 policies rows are kept
+    "rollout.figure_horizon": "[1, 1000]", "rollout.figure_states": "[1, 10000]",
     "seed": ">= 0", "total_steps": ">= 1", "eval_every": ">= 1", "eval_episodes": ">= 1",
     "final_eval_episodes": ">= 1", "checkpoint_every": ">= 1", "tail_evals": ">= 1", "tail_eval_every": ">= 1",
 }
@@ -248,8 +251,9 @@ class DataSpec:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        from ocean_bench.data.tasks import SOURCES, is_minari_id
+        from ocean_bench.data.tasks import SOURCES, check_task_id, is_minari_id
 
+        check_task_id(self.task)
         if self.source not in SOURCES:
             raise OceanBenchError(f"unknown data source {self.source!r}; valid: {', '.join(SOURCES)}")
         if is_minari_id(self.task) and self.source not in ("minari", "auto"):
@@ -469,6 +473,11 @@ class RolloutConfig:
     #: in, and its distribution and version (set from the installed plugin; empty for a built-in)
     params: tuple[tuple[str, Any], ...] = ()
     plugin: str = ""
+    #: Figure 1: after training, roll ``figure_states`` dataset states ``figure_horizon`` steps in the
+    #: run's model with its policy, uniform random actions and OCEAN's rule, and store them
+    #: (``<suite>/_rollouts/``); None: no such rollouts. Maze tasks only (drawn on its x-y plane).
+    figure_horizon: int | None = None
+    figure_states: int = 200
 
     def __post_init__(self) -> None:
         if self.strategy in ROLLOUTS:
@@ -533,9 +542,13 @@ class RunSpec:
         if self.agent.algo in MODEL_FREE and (bad := model_options(self)):
             raise OceanBenchError(f"{self.agent.algo} is model-free (no dynamics model, no rollouts, all-real "
                                   f"batches): it takes no {', '.join(bad)}; those are for {', '.join(MODEL_BASED)}")
-        from ocean_bench.data.tasks import get_task
+        from ocean_bench.data.tasks import get_task, is_minari_id
 
-        get_task(self.data.task)
+        if not is_minari_id(self.data.task):  # a local Minari id is looked up where its data are read,
+            get_task(self.data.task)  # so that a store of runs on it can be read without them
+        if self.rollout.figure_horizon is not None and get_task(self.data.task).env != "maze2d":
+            raise OceanBenchError(f"rollout.figure_horizon: Figure 1's rollouts are drawn on the maze's x-y plane; "
+                                  f"only for maze2d tasks (maze2d-umaze-v1), got task {self.data.task}")
         if self.checkpoint_every is not None and self.checkpoint_every % self.eval_every:
             raise OceanBenchError(f"checkpoint_every ({self.checkpoint_every}) must be a multiple of eval_every "
                                   f"({self.eval_every}): checkpoints are taken right after an evaluation")

@@ -33,6 +33,7 @@ in suite files. The same run listed by two blocks runs once.
 from __future__ import annotations
 
 import itertools
+import re
 import tomllib
 import typing
 from dataclasses import dataclass, fields, replace
@@ -41,6 +42,7 @@ from pathlib import Path
 import ocean_bench
 from ocean_bench import OceanBenchError, plugins
 from ocean_bench.config import ALGOS, AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec, find_plugin
+from ocean_bench.data.tasks import is_minari_id
 from ocean_bench.profiles import PROFILES, apply_profile, profile_keys
 
 SECTIONS = {"data": DataSpec, "dynamics": DynamicsConfig, "agent": AgentConfig, "rollout": RolloutConfig}
@@ -67,17 +69,38 @@ def suite_dirs() -> list[Path]:
     return [Path.cwd() / "suites", repo]
 
 
-def find_suite(name_or_path: str) -> Path:
+#: a suite's name, its file's stem and the folder of its results: word characters, '.' and '-', not
+#: starting with '.'
+SUITE_NAME = re.compile(r"^\w[\w.-]*$")
+
+
+def resolve_suite(name_or_path: str) -> tuple[str, Path | None]:
+    """What every command that names a suite reads: (its name, which is its results folder
+    ``<results>/<name>/``, and its file, None when there is none). A path is an argument that ends in
+    ``.toml`` or names a file (never a folder: a results folder ``smoke`` in the current folder does
+    not hide the suite ``smoke``); its name is the file's stem. A name is looked up as
+    ``<name>.toml`` in :func:`suite_dirs`."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
+    if p.suffix == ".toml" or p.is_file():
         if not p.exists():
             raise OceanBenchError(f"suite file {p} does not exist")
-        return p
-    for d in suite_dirs():
-        if (d / f"{name_or_path}.toml").exists():
-            return d / f"{name_or_path}.toml"
-    known = sorted({f.stem for d in suite_dirs() if d.is_dir() for f in d.glob("*.toml")})
-    raise OceanBenchError(f"unknown suite {name_or_path!r}; known suites: {', '.join(known) or 'none'}")
+        name, path = p.stem, p
+    else:
+        name = name_or_path
+        path = next((d / f"{name}.toml" for d in suite_dirs() if (d / f"{name}.toml").is_file()), None)
+    if not SUITE_NAME.match(name):
+        raise OceanBenchError(f"suite name {name!r} is not allowed: a name from suites/ (word characters, '.' and '-', "
+                              "not starting with '.') or a path to a .toml file")
+    return name, path
+
+
+def find_suite(name_or_path: str) -> Path:
+    """The file of a suite (:func:`resolve_suite`); an unknown name raises with the known ones."""
+    name, path = resolve_suite(name_or_path)
+    if path is None:
+        known = sorted({f.stem for d in suite_dirs() if d.is_dir() for f in d.glob("*.toml")})
+        raise OceanBenchError(f"unknown suite {name_or_path!r}; known suites: {', '.join(known) or 'none'}")
+    return path
 
 
 def _field_types(section: str | None, name: str):
@@ -116,10 +139,12 @@ def _type_name(hint) -> str:
 
 
 class _Checker:
-    """Validates keys and values, with errors naming the file and the key."""
+    """Validates keys and values, with errors naming the file and the key. ``tasks``: each task is
+    parsed as a run needs it (a local Minari id must be there); False: only its grammar is checked."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, tasks: bool = True) -> None:
         self.path = path
+        self.tasks = tasks
 
     def fail(self, where: str, msg: str) -> typing.NoReturn:
         raise OceanBenchError(f"suite file {self.path}: {where}: {msg}")
@@ -175,10 +200,10 @@ class _Checker:
         if isinstance(value, int) and not isinstance(value, bool) and not _admits_int(hint):
             value = float(value)  # 1 and 1.0 are the same setting (and the same config hash)
         if section == "data" and name == "task":
-            from ocean_bench.data.tasks import get_task
+            from ocean_bench.data.tasks import check_task_id, get_task
 
             try:
-                get_task(value)
+                get_task(value) if self.tasks else check_task_id(value)
             except OceanBenchError as exc:
                 self.fail(where, str(exc))
         return value
@@ -210,6 +235,8 @@ def _build(settings: dict[tuple[str | None, str], object], seed: int, suite: str
     for section, key in (("rollout", "strategy"), ("agent", "algo")):
         if (section, parts[section].get(key)) in given:
             parts[section]["params"] = tuple(given[(section, parts[section][key])].items())
+    if "source" not in parts["data"] and is_minari_id(str(parts["data"].get("task", ""))):
+        parts["data"]["source"] = "minari"  # as run single: a Minari id's data come from Minari
     spec = RunSpec(**{s: cls(**parts[s]) for s, cls in SECTIONS.items()}, seed=seed, suite=suite, **run)
     spec = apply_profile(spec, profile)
     if profile == "paper" and spec.agent.algo in paper_steps:
@@ -217,10 +244,13 @@ def _build(settings: dict[tuple[str | None, str], object], seed: int, suite: str
     return spec
 
 
-def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] | None = None) -> Suite:
-    """Parse, validate and expand a suite. Nothing runs; any problem raises one OceanBenchError line."""
+def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] | None = None,
+               reading: bool = False) -> Suite:
+    """Parse, validate and expand a suite. Nothing runs; any problem raises one OceanBenchError line.
+    ``reading``: the suite's store is only read (status, regress, report), which never needs the data:
+    a task's id is checked against the grammar, not looked up under the Minari root."""
     path = find_suite(name_or_path)
-    chk = _Checker(path)
+    chk = _Checker(path, tasks=not reading)
     try:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:

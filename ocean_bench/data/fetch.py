@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import re
+import shlex
 import urllib.error
 import urllib.request
 from collections.abc import Callable
@@ -19,8 +20,11 @@ from urllib.parse import urlparse
 
 from ocean_bench import OceanBenchError
 from ocean_bench.data.d4rl import check_d4rl_file, d4rl_dir, d4rl_filename, one_line
+from ocean_bench.data.tasks import is_maze
 
 BASE_URL = "http://rail.eecs.berkeley.edu/datasets/offline_rl/gym_mujoco_v2"
+#: where D4RL publishes its maze2d files (d4rl/infos.py)
+MAZE_BASE_URL = "http://rail.eecs.berkeley.edu/datasets/offline_rl/maze2d"
 CHUNK = 1 << 20
 _CONTENT_RANGE = re.compile(r"bytes (\d+)-(\d+)/(\d+)")
 
@@ -40,6 +44,8 @@ def check_base_url(base_url: str, name: str = "base URL") -> None:
 
 def d4rl_url(task: str, base_url: str = BASE_URL) -> str:
     check_base_url(base_url)
+    if is_maze(task) and base_url == BASE_URL:
+        base_url = MAZE_BASE_URL
     return f"{base_url.rstrip('/')}/{d4rl_filename(task)}"
 
 
@@ -146,16 +152,19 @@ def fetch_minari(dataset_id: str, dest_root: Path | None = None) -> Path:
     data_dir = root / dataset_id / "data"
     if (data_dir / "metadata.json").exists():
         return data_dir
-    elsewhere = (f"on a machine with network run `pip install minari && minari download {dataset_id}` and copy "
-                 f"its folder ~/.minari/datasets/{dataset_id} to {root / dataset_id}")
+    elsewhere = (f"on a machine with network run `pip install 'minari[hf]' && minari download {dataset_id}` and "
+                 f"copy its folder ~/.minari/datasets/{dataset_id} to {shlex.quote(str(root / dataset_id))}")
     try:
         import minari
     except ImportError:
-        raise OceanBenchError(f"fetching {dataset_id} needs the minari package (pip install 'ocean-bench[minari]'); "
-                              f"or {elsewhere}") from None
+        raise OceanBenchError(f"fetching {dataset_id} needs the minari package (pip install 'ocean-bench[minari]', "
+                              f"which brings 'minari[hf]'); or {elsewhere}") from None
     try:
         with minari_root_set(root):  # minari downloads under its root, read from here
             minari.download_dataset(dataset_id)
+    except ImportError as exc:  # Minari without its hf extra: its datasets are downloaded from Hugging Face
+        raise OceanBenchError(f"fetching {dataset_id} needs Minari's hf extra ({one_line(exc)[:120]}): pip install "
+                              f"'ocean-bench[minari]' (it brings 'minari[hf]'); or {elsewhere}") from None
     except Exception as exc:  # requests, huggingface_hub, OSError, ValueError: all mean "not downloaded"
         raise OceanBenchError(f"cannot download {dataset_id} ({type(exc).__name__}: {one_line(exc)[:200]}); "
                               f"no network? {elsewhere[0].upper()}{elsewhere[1:]}") from None

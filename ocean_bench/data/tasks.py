@@ -21,7 +21,7 @@ from functools import cache
 from importlib import resources
 from pathlib import Path
 
-from ocean_bench import OceanBenchError
+from ocean_bench import OceanBenchError, inside
 
 ENVS = ("halfcheetah", "hopper", "walker2d")
 #: where a task's data can come from (``auto``: D4RL if present, else Minari, else built-in)
@@ -33,13 +33,26 @@ BUILTIN_KINDS = DATASET_KINDS
 #: the Minari datasets Farama publishes for the three envs (``mujoco/<env>/<kind>-v0``, Gymnasium v5)
 MINARI_KINDS = ("simple", "medium", "expert")
 MINARI_PUBLISHED = tuple(f"mujoco/{env}/{kind}-v0" for env in ENVS for kind in MINARI_KINDS)
-#: Minari's dataset id rule (``namespace/name-vN``; the namespace may have several parts)
-MINARI_ID = re.compile(r"^[\w:.-]+(?:/[\w:.-]+)*/[\w:.-]+-v\d+$")
+#: Minari's dataset id rule (``namespace/name-vN``; the namespace may have several parts, each of word
+#: characters and ``-``, as Minari's namespaces; the name starts with a word character): no part is
+#: ``.`` or ``..``, so an id names a folder under the Minari root
+MINARI_ID = re.compile(r"^[\w-]+(?:/[\w-]+)*/\w[\w:.-]*-v\d+$")
+#: D4RL's task names (``<env>-<kind>-v2``: word characters joined by ``-``, a version)
+D4RL_NAME = re.compile(r"^\w+(?:-\w+)*-v\d+$")
 #: Gymnasium env names (``Hopper`` of ``Hopper-v5``) -> ocean-bench env
 GYM_NAMES = {"HalfCheetah": "halfcheetah", "Hopper": "hopper", "Walker2d": "walker2d"}
 #: what a score is normalized against: D4RL's constants, or a Minari dataset's own ``ref_min_score``
 #: and ``ref_max_score``
-REFERENCES = ("d4rl", "minari")
+REFERENCES = ("d4rl", "minari", "ocean_bench")
+#: D4RL's maze2d task (its own env, ``ocean_bench/maze.py``): task name -> (env, kind, Gymnasium id of
+#: ocean-bench's point-mass env, obs_dim, act_dim, D4RL's REF_MIN, REF_MAX from d4rl/infos.py)
+MAZE_TASKS = {"maze2d-umaze-v1": ("maze2d", "umaze", "OceanBenchPointMazeUMaze-v0", 4, 2, 23.85, 161.86)}
+#: reference scores of the maze's built-in data, measured on ocean-bench's env (``maze.reference_returns``,
+#: 1000 episodes of 300 steps, seeds 0-999): a uniform random policy (min) and the noise-free waypoint
+#: controller to the goal, planned afresh every episode (max)
+BUILTIN_MAZE_REFERENCE = {"maze2d-umaze-v1": {"reference": "ocean_bench", "min": 29.29, "max": 221.66}}
+#: the Minari dataset of each maze task (Gymnasium-Robotics' PointMaze, dict observations)
+MAZE_MINARI = {"maze2d-umaze-v1": "D4RL/pointmaze/umaze-v2"}
 
 
 @dataclass(frozen=True)
@@ -81,17 +94,36 @@ def _env_table() -> dict[str, dict[str, str]]:
 
 @cache
 def _hparam_table() -> dict[str, dict[str, str]]:
-    return {row["task"]: row for row in _read_csv("offlinerl_kit_hparams.csv")}
+    """OfflineRL-Kit's rows, then the rows ocean-bench chose for tasks it does not list (the maze)."""
+    rows = _read_csv("offlinerl_kit_hparams.csv") + _read_csv("ocean_bench_hparams.csv")
+    return {row["task"]: row for row in rows}
 
 
 def all_task_names() -> list[str]:
-    return [f"{env}-{kind}-v2" for env in ENVS for kind in DATASET_KINDS]
+    return [f"{env}-{kind}-v2" for env in ENVS for kind in DATASET_KINDS] + list(MAZE_TASKS)
+
+
+def is_maze(name: str) -> bool:
+    """Whether ``name`` is one of the maze2d tasks (:data:`MAZE_TASKS`)."""
+    return name in MAZE_TASKS
 
 
 def minari_root() -> Path:
     """``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets`` (Minari's own rule)."""
     env = os.environ.get("MINARI_DATASETS_PATH")
     return Path(env).expanduser() if env else Path.home() / ".minari" / "datasets"
+
+
+def check_task_id(name: str) -> str:
+    """``name`` when it is written as a Minari dataset id (:data:`MINARI_ID`) or a D4RL name
+    (:data:`D4RL_NAME`), else :class:`OceanBenchError`; checked before any path is built from it."""
+    if is_minari_id(name) and not MINARI_ID.match(name):
+        raise OceanBenchError(f"task {name!r} is malformed: not a Minari dataset id (namespace/name-vN, e.g. "
+                              f"{MINARI_PUBLISHED[0]}; no part may be '.' or '..')")
+    if not is_minari_id(name) and not D4RL_NAME.match(name):
+        raise OceanBenchError(f"task {name!r} is malformed: not a D4RL name (<env>-<kind>-v2, e.g. hopper-medium-v2) "
+                              f"or a Minari dataset id (namespace/name-vN, e.g. {MINARI_PUBLISHED[0]})")
+    return name
 
 
 def is_minari_id(name: str) -> bool:
@@ -108,8 +140,13 @@ def _task_info(name: str, env: str, kind: str) -> TaskInfo:
 
 def get_task(name: str) -> TaskInfo:
     """Parse a D4RL task name such as ``hopper-medium-replay-v2``, or a Minari id (module docstring)."""
+    check_task_id(name)
     if is_minari_id(name):
         return _minari_task(name)
+    if name in MAZE_TASKS:
+        env, kind, gym_id, obs_dim, act_dim, lo, hi = MAZE_TASKS[name]
+        return TaskInfo(name=name, env=env, kind=kind, gym_id=gym_id, obs_dim=obs_dim, act_dim=act_dim,
+                        ref_min=lo, ref_max=hi)
     valid = all_task_names()
     if name not in valid:
         raise OceanBenchError(f"unknown task {name!r}; valid tasks: {', '.join(valid)}, or a Minari dataset id "
@@ -158,7 +195,7 @@ def _minari_task(dataset_id: str) -> TaskInfo:
     parts = dataset_id.split("/")
     named = [p for p in parts[:-1] if p in ENVS]
     kind = parts[-1].rsplit("-v", 1)[0]
-    data_dir = minari_root() / dataset_id / "data"
+    data_dir = inside(minari_root(), dataset_id, "data")
     if (data_dir / "metadata.json").exists():
         meta = read_minari_metadata(data_dir)
         spec = recorded_env_spec(meta)
@@ -208,7 +245,8 @@ def score_reference(meta: dict, where: str) -> dict | None:
 
 @dataclass(frozen=True)
 class TaskHparams:
-    """OfflineRL-Kit's per-task settings. Tasks OfflineRL-Kit does not list (Minari ids included) fall
+    """OfflineRL-Kit's per-task settings (for the maze, which it does not list, ocean-bench's own row of
+    ``ocean_bench_hparams.csv``, see docs/differences.md). Other tasks it does not list (Minari ids included) fall
     back to the medium task of the same env (e.g. ``hopper-random-v2`` and ``mujoco/hopper/simple-v0``
     use ``hopper-medium-v2``'s); ``source_task`` names the row used."""
 
@@ -224,8 +262,10 @@ class TaskHparams:
 def _exported_from(name: str) -> str | None:
     """The task a local Minari dataset was written from by ``ocean-bench data export`` (its metadata's
     ``ocean_bench.task``), or None."""
-    data_dir = minari_root() / name / "data"
-    if not is_minari_id(name) or not (data_dir / "metadata.json").exists():
+    if not is_minari_id(name) or not MINARI_ID.match(name):
+        return None
+    data_dir = inside(minari_root(), name, "data")
+    if not (data_dir / "metadata.json").exists():
         return None
     origin = read_minari_metadata(data_dir).get("ocean_bench")
     return origin.get("task") if isinstance(origin, dict) and isinstance(origin.get("task"), str) else None

@@ -20,7 +20,7 @@ from ocean_bench.report.fig1 import metrics
 from ocean_bench.rng import SeedGenerators
 from ocean_bench.rollout.figure import DATASET_ROWS, figure_rollouts
 from ocean_bench.store import read_rollouts, rollouts_path, write_rollouts
-from tests.report_fixtures import write_synthetic_run
+from report_fixtures import write_synthetic_run
 
 TASK = "maze2d-umaze-v1"
 

@@ -89,6 +89,13 @@ def test_rates_for_an_unmeasured_population_are_scaled_from_the_kept_ones(cache,
     assert "scaled from those `ocean-bench bench` kept for P = 1 and P = 8" in line
     rates16, line16 = estimate.rates_for_estimate("cpu", 16)  # beyond the largest: its seed-steps/s
     assert rates16["sac_steps_per_s"] == pytest.approx(320 / 16) and "kept for P = 8" in line16
+    res = runner.invoke(app, ["run", "suite", "ci", "--dry-run", "--numerics", "default"])
+    assert res.exit_code == 0, res.output
+    assert "P = 3: rates scaled from those `ocean-bench bench` kept" in " ".join(res.output.split())
+    # the ci suite's own path is portable: rates kept for the default path do not stand for it
+    assert estimate.scaled_rates("cpu", 3, "portable") is None
+    for p, r in ((1, 100.0), (8, 40.0)):
+        estimate.keep_rates("cpu", p, _fake(r), load=0.0, numerics="portable")
     res = runner.invoke(app, ["run", "suite", "ci", "--dry-run"])
     assert res.exit_code == 0, res.output
     assert "P = 3: rates scaled from those `ocean-bench bench` kept" in " ".join(res.output.split())

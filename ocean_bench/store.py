@@ -70,7 +70,7 @@ def write_samples(root: Path, suite: str, run_id: str, df: pd.DataFrame) -> Path
 
 
 def rollouts_path(root: Path, suite: str, run_id: str) -> Path:
-    return Path(root) / suite / "_rollouts" / f"{run_id}.parquet"
+    return inside(Path(root), suite, "_rollouts", f"{run_id}.parquet")
 
 
 def write_rollouts(root: Path, suite: str, run_id: str, df: pd.DataFrame) -> Path:
@@ -178,7 +178,7 @@ def move_aside(root: Path, suite: str, run_id: str) -> Path | None:
                          samples_path(root, suite, run_id), rollouts_path(root, suite, run_id)) if p.exists()]
     if not files:
         return None
-    dest = Path(root) / suite / "_damaged" / f"{run_id}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}"
+    dest = inside(Path(root), suite, "_damaged", f"{run_id}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}")
     dest.mkdir(parents=True, exist_ok=True)
     for p in files:
         os.replace(p, dest / f"{p.parent.name}-{p.name}")

@@ -27,7 +27,7 @@ import pandas as pd
 import torch
 
 import ocean_bench
-from ocean_bench import OceanBenchError, numerics, torch_save_atomic
+from ocean_bench import OceanBenchError, inside, numerics, torch_save_atomic
 from ocean_bench.agents import make_agent
 from ocean_bench.allocator import keep_freed_memory
 from ocean_bench.buffer import ReplayBuffer
@@ -156,7 +156,7 @@ def plugin_record(spec: RunSpec) -> dict:
 
 
 def checkpoint_path(root: Path, spec: RunSpec) -> Path:
-    return Path(root) / spec.suite / "_checkpoints" / f"{spec.run_id}.pt"
+    return inside(Path(root), spec.suite, "_checkpoints", f"{spec.run_id}.pt")
 
 
 #: the memory a population's model buffers may take (fp32 rows of every seed together)

@@ -86,6 +86,26 @@ def test_the_store_and_the_caches_build_their_files_inside_their_folders(tmp_pat
         manifest_path(tmp_path, "../../x", "abc")
 
 
+def test_every_file_of_a_run_and_its_report_lies_inside_the_results_folder(tmp_path):
+    """Checkpoints, progress files, locks and rollouts (as the store's runs, manifests and samples above):
+    each path is built by ``inside``, so a suite name or run id that climbs out is refused, never written."""
+    import dataclasses
+
+    from ocean_bench.config import RunSpec
+    from ocean_bench.schedule import progress_path, run_lock_path
+    from ocean_bench.store import rollouts_path
+    from ocean_bench.train import checkpoint_path
+
+    good = dataclasses.replace(RunSpec(), suite="s")
+    assert checkpoint_path(tmp_path, good) == tmp_path / "s" / "_checkpoints" / f"{good.run_id}.pt"
+    bad = dataclasses.replace(RunSpec(), suite="../../out")
+    for build in (lambda: checkpoint_path(tmp_path, bad), lambda: progress_path(tmp_path, bad),
+                  lambda: run_lock_path(tmp_path, bad), lambda: rollouts_path(tmp_path, "../x", "r")):
+        with pytest.raises(OceanBenchError):
+            build()
+    assert not (tmp_path.parent / "out").exists() and not (tmp_path.parent / "x").exists()
+
+
 # -- item: an interrupted export --------------------------------------------------------------------
 def test_an_interrupted_export_leaves_nothing_at_its_id_and_says_so(tmp_path, monkeypatch):
     """Ctrl-C while Minari writes: before, 7 MB of 147 MB stayed at the final id (``total_episodes``

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import matplotlib
 
+from ocean_bench import inside
 from ocean_bench.report import figures as figs
 from ocean_bench.report.fig1 import figure1
 from ocean_bench.report.formats import Grid, latex, markdown, to_grid
@@ -51,8 +52,8 @@ def write_report(root: Path, suite: str, out: Path, profile: str | None = None, 
 
     res = load_results(root, suite, profile, warn=warn)
     suite = resolve_suite(suite)[0]
-    base = Path(out) / suite
-    tmp = base.with_name(f".{suite}.tmp{os.getpid()}")
+    base = inside(Path(out), suite)
+    tmp = inside(Path(out), f".{suite}.tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         written = _write_all(res, tmp, warn)

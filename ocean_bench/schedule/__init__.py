@@ -13,7 +13,7 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from ocean_bench import OceanBenchError, write_atomic
+from ocean_bench import OceanBenchError, inside, write_atomic
 from ocean_bench.config import RunSpec, population_key
 from ocean_bench.store import (
     DamagedRun,
@@ -116,7 +116,7 @@ def run_records(root: Path, spec: RunSpec) -> list[dict]:
 
 
 def progress_path(root: Path, spec: RunSpec) -> Path:
-    return Path(root) / spec.suite / "_progress" / f"{spec.run_id}.json"
+    return inside(Path(root), spec.suite, "_progress", f"{spec.run_id}.json")
 
 
 class ProgressWriter:
@@ -145,7 +145,7 @@ def read_progress(root: Path, spec: RunSpec) -> dict | None:
 
 def run_lock_path(root: Path, spec: RunSpec) -> Path:
     """The per-run lock (``<root>/<suite>/_locks/<run_id>.lock``) a process holds while it trains the run."""
-    return Path(root) / spec.suite / "_locks" / spec.run_id
+    return inside(Path(root), spec.suite, "_locks", spec.run_id)
 
 
 def group_populations(specs: list[RunSpec], k: int | None = None) -> list[list[RunSpec]]:

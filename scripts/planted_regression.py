@@ -1,6 +1,6 @@
 """Plant a regression on purpose and check that `ocean-bench regress` catches it (issue 9).
 
-    python scripts/planted_regression.py BREAK [--suite ci] [--baseline baselines/ci.parquet]
+    python scripts/planted_regression.py BREAK [--suite ci] [--baseline baselines/ci.parquet] [--only key=value]
 
 BREAK is one of the names in BREAKS below, or ``none`` (the unchanged code: regress must pass).
 The suite's runs are trained from scratch into a temporary results folder (or ``--results``) with
@@ -59,6 +59,8 @@ def main() -> int:
     ap.add_argument("--baseline", default="baselines/ci.parquet")
     ap.add_argument("--results", default=None, help="results folder (default: a temporary one)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--only", action="append", default=[], metavar="KEY=VALUE",
+                    help="train and judge only the runs matching (as `run suite --only`), e.g. rollout=mbpo")
     args = ap.parse_args()
 
     import multiprocessing as mp
@@ -68,9 +70,9 @@ def main() -> int:
     from ocean_bench.numerics import environment
     from ocean_bench.schedule import group_populations, plan_threads
     from ocean_bench.schedule.local import threads_per_worker
-    from ocean_bench.suites import load_suite, resolve_sources
+    from ocean_bench.suites import filter_specs, load_suite, resolve_sources
 
-    specs = resolve_sources(load_suite(args.suite).specs)
+    specs = filter_specs(resolve_sources(load_suite(args.suite).specs), args.only)
     pops = group_populations(specs)  # as `run suite` groups them
     root = args.results or tempfile.mkdtemp(prefix=f"planted-{args.brk}-")
     threads, _ = plan_threads(Path(root), pops, None, threads_per_worker(args.workers))  # as `run suite` plans them
@@ -82,7 +84,8 @@ def main() -> int:
             print(f"  [{i}/{len(specs)}] {run_id} {status}" + (f": {err}" if err else ""), flush=True)
             if status != "done":
                 sys.exit(f"error: run {run_id} failed, so regress would judge a missing run, not the break")
-    cmd = ["ocean-bench", "regress", args.suite, "--baseline", args.baseline, "--results", root]
+    cmd = ["ocean-bench", "regress", args.suite, "--baseline", args.baseline, "--results", root,
+           *(f"--only={o}" for o in args.only)]
     rc = subprocess.call(cmd)
     print(f"regress exit code {rc} (break {args.brk!r})")
     return rc

@@ -88,7 +88,8 @@ def check_cpu() -> None:
     flags = cpu_flags()
     missing = [f for f in PORTABLE_FLAGS if flags is None or f not in flags]
     if missing:
-        raise OceanBenchError(f"numerics 'portable' needs a CPU with {' and '.join(f.upper() for f in PORTABLE_FLAGS)}; "
+        need = " and ".join(f.upper() for f in PORTABLE_FLAGS)
+        raise OceanBenchError(f"numerics 'portable' needs a CPU with {need}; "
                               f"{cpu_model()} has no {', '.join(missing).upper()}: use --numerics default")
 
 

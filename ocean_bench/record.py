@@ -36,7 +36,8 @@ def compute_record(device: str = "cpu") -> dict:
     import numpy
     import torch
 
-    return {"numerics": current(), "torch_threads": torch.get_num_threads(), "torch_interop_threads": torch.get_num_interop_threads(),
+    return {"numerics": current(), "torch_threads": torch.get_num_threads(),
+            "torch_interop_threads": torch.get_num_interop_threads(),
             "cpu_model": cpu_model(), "device_name": device_name(device), "torch": torch.__version__,
             "numpy": numpy.__version__, "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__}
 

@@ -64,7 +64,6 @@ def main() -> int:
     args = ap.parse_args()
 
     import multiprocessing as mp
-
     from pathlib import Path
 
     from ocean_bench.numerics import environment

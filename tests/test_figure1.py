@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from report_fixtures import write_synthetic_run
 
 from ocean_bench import OceanBenchError, maze
 from ocean_bench.config import RolloutConfig, RunSpec
@@ -20,7 +21,6 @@ from ocean_bench.report.fig1 import metrics
 from ocean_bench.rng import SeedGenerators
 from ocean_bench.rollout.figure import DATASET_ROWS, figure_rollouts
 from ocean_bench.store import read_rollouts, rollouts_path, write_rollouts
-from report_fixtures import write_synthetic_run
 
 TASK = "maze2d-umaze-v1"
 

@@ -126,7 +126,8 @@ class Dataset:
         """Write the fields and their fingerprint (and ``extra`` strings) atomically (temp file, then rename)."""
         def write(tmp: Path) -> None:
             with open(tmp, "wb") as fh:
-                np.savez(fh, fingerprint=np.array(self.fingerprint), **{k: np.array(v) for k, v in (extra or {}).items()},
+                strings = {k: np.array(v) for k, v in (extra or {}).items()}
+                np.savez(fh, fingerprint=np.array(self.fingerprint), **strings,
                          **{name: getattr(self, name) for name in FIELDS})
 
         write_atomic(path, write)

@@ -138,10 +138,10 @@ def recorded_fingerprints() -> dict[str, dict]:
 
 
 def _versions() -> dict[str, str]:
-    import mujoco
+    """What a recorded fingerprint holds for: numpy's and torch's versions and :func:`made_with`."""
     import torch
 
-    return {"numpy": np.__version__, "torch": torch.__version__, "mujoco": mujoco.__version__, "numerics": "portable"}
+    return {"numpy": np.__version__, "torch": torch.__version__, **made_with()}
 
 
 def record_fingerprint(path: Path, ds: Dataset) -> dict:

@@ -6,7 +6,6 @@ import shlex
 import sys
 from pathlib import Path
 
-import numpy as np
 import typer
 from rich import box
 from rich.console import Console
@@ -42,6 +41,8 @@ def _builtin_summaries(task: str) -> list:
     from ocean_bench.data.summary import DataSummary, episode_returns
 
     def summary(path: Path) -> DataSummary:
+        import numpy as np
+
         with np.load(path, allow_pickle=False) as z:
             rewards, terminals, timeouts = z["rewards"], z["terminals"], z["timeouts"]
         return DataSummary("builtin", str(path), len(rewards), episode_returns(rewards, terminals, timeouts))
@@ -66,6 +67,8 @@ def _missing_file(reason: str) -> str:
 def _fmt_score(info, summary) -> str:
     if summary.episodes == 0:
         return "-"
+    import numpy as np
+
     return f"{float(np.mean(info.normalize(summary.returns))):.1f}"
 
 

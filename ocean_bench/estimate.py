@@ -156,9 +156,10 @@ def rates_path() -> Path:
 
 def _rates_key(device: str, population: int, numerics: str = "default") -> str:
     """Kept rates belong to one device, population, thread count, CPU model, torch version and numeric path."""
+    from ocean_bench.numerics import label
     from ocean_bench.record import cpu_model
 
-    path = "" if numerics == "default" else f"|numerics={numerics}"
+    path = "" if numerics == "default" else f"|numerics={label(numerics)}"
     return f"{device}|P={population}|threads={torch.get_num_threads()}|{cpu_model()}|torch {torch.__version__}{path}"
 
 

@@ -1,23 +1,27 @@
-"""The numeric path: which CPU code paths of MKL, ATen and oneDNN compute a run's numbers.
+"""The numeric path: which CPU code paths of MKL, ATen, OpenBLAS and oneDNN compute a run's numbers.
 
 ``default``: each library picks the fastest path for this CPU (AVX-512 where there is one), so the same
 config, seed and thread count give other last bits on another CPU kind.
 
-``portable``: every CPU-dependent path that can be chosen is pinned to AVX2 before torch loads, and the
-thread count is fixed (:data:`PORTABLE_THREADS` unless asked). The same config, seed, thread count and
-library versions then give the same numbers, bit for bit, on every x86-64 CPU with AVX2 and FMA (Intel
-since Haswell, 2013; AMD since Excavator, 2015, and every Zen). Pinned (:data:`PORTABLE_ENV`, set over
-whatever the environment forces):
+``portable`` (recorded as :data:`PORTABLE_LABEL`): every CPU-dependent path that can be chosen is pinned
+before torch loads, the same on Intel and AMD, and the thread count is fixed (:data:`PORTABLE_THREADS`
+unless asked). The same config, seed, thread count and library versions then give the same numbers, bit
+for bit, on every x86-64 CPU with AVX2 and FMA (Intel since Haswell, 2013; AMD since Excavator, 2015,
+and every Zen). Pinned (:data:`PORTABLE_ENV`, set over whatever the environment forces):
 
-- MKL's conditional numerical reproducibility branch, ``MKL_CBWR=AVX2`` (matrix products);
+- fp32 and fp64 matrix products (``mm``, ``addmm``, ``bmm``, ``baddbmm``): numpy's OpenBLAS on its
+  Haswell kernel at one thread (:mod:`ocean_bench.openblas`), ``OPENBLAS_CORETYPE=Haswell``,
+  ``OPENBLAS_NUM_THREADS=1``; MKL picks its kernels by CPU vendor, so it computes none of them;
+- MKL, for what still reaches it (its vector math functions: ``exp``, ``erf``, ...):
+  ``MKL_CBWR=COMPATIBLE``, its one branch that is the same on both vendors;
 - ATen's kernels, ``ATEN_CPU_CAPABILITY=avx2`` (element-wise ops, reductions, random sampling);
-- oneDNN's ISA, ``ONEDNN_MAX_CPU_ISA=AVX2`` (bf16 matmuls);
-- OpenBLAS's kernel (numpy), ``OPENBLAS_CORETYPE=Haswell``.
+- oneDNN's ISA, ``ONEDNN_MAX_CPU_ISA=AVX2`` (bf16 matmuls).
 
 Not pinned: glibc's libm (it picks its FMA variants on every CPU with AVX2 and FMA, so it is the same
 on all the CPUs above), MuJoCo (its own compiled code, the same on every x86-64 CPU; another MuJoCo
 version gives other numbers) and CUDA (a GPU is never portable: ``--device cuda`` with portable
-numerics pins only the CPU side).
+numerics pins only the CPU side). ``tests/test_cross_cpu.py`` checks the pins under emulated Intel and
+AMD CPUs.
 
 Built-in data are always generated on the portable path (:func:`call_portable`), whatever a run's own
 numerics: generation is cheap, and the data are then the same on every machine with the same MuJoCo.
@@ -37,8 +41,12 @@ from functools import cache
 from ocean_bench import OceanBenchError
 
 NUMERICS = ("default", "portable")
-PORTABLE_ENV = {"MKL_CBWR": "AVX2", "ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2",
-                "OPENBLAS_CORETYPE": "Haswell"}
+PORTABLE_ENV = {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2",
+                "OPENBLAS_CORETYPE": "Haswell", "OPENBLAS_NUM_THREADS": "1"}
+#: the portable path as records, cache files and cache keys name it; its version changes whenever a pin
+#: does (version 1, unversioned ``portable``, ran the products on MKL's AVX2 branch, which differs
+#: between Intel and AMD)
+PORTABLE_LABEL = "portable-v2"
 #: torch threads of a portable run unless the user asks for another count (a thread count changes how a
 #: matrix product splits its sums; a count taken from the machine's cores would differ across machines)
 PORTABLE_THREADS = 1
@@ -102,25 +110,55 @@ def _aten_capability() -> str | None:
 
 def current() -> str:
     """The numeric path this process computes on: ``portable`` when every pinned variable holds its
-    portable value and ATen runs its AVX2 kernels, else ``default``."""
+    portable value, numpy (once loaded) runs OpenBLAS's Haswell kernels, and torch (once loaded) runs
+    ATen's AVX2 kernels with the OpenBLAS products installed (:func:`apply` does it); else ``default``."""
+    from ocean_bench import openblas
+
     if any(os.environ.get(k) != v for k, v in PORTABLE_ENV.items()):
         return "default"
-    return "portable" if _aten_capability() in (None, "AVX2") else "default"
+    if "numpy" in sys.modules and _openblas_core() != openblas.CORE.lower():
+        return "default"
+    if "torch" not in sys.modules:
+        return "portable"
+    return "portable" if _aten_capability() == "AVX2" and openblas.installed() else "default"
+
+
+def _openblas_core() -> str:
+    from ocean_bench import openblas
+
+    try:
+        return openblas.core().lower()
+    except OceanBenchError:
+        return "not openblas"
+
+
+def label(name: str) -> str:
+    """What records, cache files and cache keys call the path ``name``: ``default``, or
+    :data:`PORTABLE_LABEL` (the portable path's version)."""
+    return PORTABLE_LABEL if check_name(name) == "portable" else name
 
 
 def apply(name: str) -> None:
     """Make ``name`` this process's numeric path; for ``portable``, call it before torch computes
-    anything (the CLI does, before it imports torch). ``default`` leaves the environment as it is.
-    Raises one line when the CPU cannot run the portable path, or when torch has already chosen its
-    kernels here."""
+    anything (the CLI does, before it imports torch); it loads torch and installs the OpenBLAS products
+    (:func:`ocean_bench.openblas.install`). ``default`` leaves the environment as it is. Raises one line
+    when the CPU cannot run the portable path, or when numpy or torch has already chosen its kernels here."""
     check_name(name)
     if name == "default":
         return
+    from ocean_bench import openblas
+
     check_cpu()
+    if "numpy" in sys.modules:
+        openblas.check()  # numpy read OPENBLAS_CORETYPE when it loaded
     os.environ.update(PORTABLE_ENV)
-    if current() != "portable":
+    import torch  # noqa: F401 - loads under the variables just set
+
+    capability = _aten_capability()
+    if capability != "AVX2":
         raise OceanBenchError(f"numerics 'portable' must be chosen before torch computes anything in the process; "
-                              f"ATen already runs its {_aten_capability()} kernels here")
+                              f"ATen already runs its {capability} kernels here")
+    openblas.install()
 
 
 @contextlib.contextmanager
@@ -145,8 +183,8 @@ def environment(name: str) -> Iterator[None]:
 
 
 def _child(fn, args, conn, ticks) -> None:
-    apply("portable")
     try:
+        apply("portable")
         import torch
 
         torch.set_num_threads(PORTABLE_THREADS)
@@ -162,15 +200,14 @@ def call_portable(fn: Callable, *args, progress: Callable[[int], None] | None = 
     when this process is portable, else in a child process started under the portable environment
     (``fn`` and its result must pickle). ``progress(k)`` gets the child's progress ticks."""
     if current() == "portable":
-        if "torch" in sys.modules:
-            torch = sys.modules["torch"]
-            threads = torch.get_num_threads()
-            torch.set_num_threads(PORTABLE_THREADS)
-            try:
-                return fn(*args, progress=progress)
-            finally:
-                torch.set_num_threads(threads)
-        return fn(*args, progress=progress)
+        apply("portable")  # the products, when torch is not loaded yet
+        torch = sys.modules["torch"]
+        threads = torch.get_num_threads()
+        torch.set_num_threads(PORTABLE_THREADS)
+        try:
+            return fn(*args, progress=progress)
+        finally:
+            torch.set_num_threads(threads)
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe(duplex=False)
     ticks = ctx.Queue()

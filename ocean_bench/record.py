@@ -8,7 +8,7 @@ cached dynamics model carries it too, and ``status`` / ``report`` flag a cell wh
 
 from __future__ import annotations
 
-from ocean_bench.numerics import cpu_model, current
+from ocean_bench.numerics import PORTABLE_LABEL, cpu_model, current, label
 
 #: the record's keys that the numbers depend on (a difference in any of them is another sample);
 #: ``torch_interop_threads`` is recorded but does not change a single-process run's numbers
@@ -36,7 +36,7 @@ def compute_record(device: str = "cpu") -> dict:
     import numpy
     import torch
 
-    return {"numerics": current(), "torch_threads": torch.get_num_threads(),
+    return {"numerics": label(current()), "torch_threads": torch.get_num_threads(),
             "torch_interop_threads": torch.get_num_interop_threads(),
             "cpu_model": cpu_model(), "device_name": device_name(device), "torch": torch.__version__,
             "numpy": numpy.__version__, "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__}
@@ -44,8 +44,9 @@ def compute_record(device: str = "cpu") -> dict:
 
 def depends_on(records: list[dict]) -> tuple[str, ...]:
     """The :data:`DEPENDS_ON` keys that ``records``' numbers depend on: all of them, less ``cpu_model``
-    when every record is on the portable numeric path (its numbers are the same on every x86-64 CPU)."""
-    if records and all(r.get("numerics") == "portable" for r in records):
+    when every record is on the portable numeric path of this version, :data:`PORTABLE_LABEL` (its numbers are
+    the same on every x86-64 CPU; the unversioned ``portable`` of before differs between Intel and AMD)."""
+    if records and all(r.get("numerics") == PORTABLE_LABEL for r in records):
         return tuple(k for k in DEPENDS_ON if k != "cpu_model")
     return DEPENDS_ON
 

@@ -16,10 +16,10 @@ must still be acyclic):
    the atomic file writes, which import nothing of it): e.g. ``nn`` (the networks, the tanh-Gaussian
    actor included), ``store``, ``locks``, ``buffer``, ``data.tasks`` (names, envs, reference scores), ``data.dataset``.
 1. ``config``: imports leaves only (it validates names against ``data.tasks`` and
-   ``dynamics.uncertainty``).
+   ``dynamics.uncertainty``), beside ``record`` and ``numerics`` (which installs the leaf ``openblas``).
 2. ``data``, ``envs``, ``evaluate``, ``dynamics``, ``rollout``, ``profiles``, ``maze``: readers, generators,
    models; ``data`` never imports ``agents`` or anything above.
-3. ``agents``; 4. ``behaviour_policy`` (trains SAC online to make the built-in behaviour policies),
+3. ``agents``; 4. ``behaviour_policy`` (trains SAC online to make the built-in behaviour policies), ``numerics_check``,
    ``train``; 5. ``suites``, ``estimate``, ``schedule``, ``report``, ``regress``; 6. ``cli_data``;
    7. ``cli``.
 """
@@ -37,11 +37,11 @@ ROOT = Path(ocean_bench.__file__).resolve().parent
 
 #: module-name prefixes per layer above the leaves, bottom up; a prefix covers its submodules
 LAYERS = (
-    ("ocean_bench.config", "ocean_bench.record"),
+    ("ocean_bench.config", "ocean_bench.record", "ocean_bench.numerics"),
     ("ocean_bench.data", "ocean_bench.envs", "ocean_bench.evaluate", "ocean_bench.dynamics", "ocean_bench.rollout",
      "ocean_bench.profiles", "ocean_bench.buffer", "ocean_bench.population", "ocean_bench.maze"),
     ("ocean_bench.agents",),
-    ("ocean_bench.behaviour_policy", "ocean_bench.train", "ocean_bench.plugin_check"),
+    ("ocean_bench.behaviour_policy", "ocean_bench.train", "ocean_bench.plugin_check", "ocean_bench.numerics_check"),
     ("ocean_bench.suites", "ocean_bench.estimate", "ocean_bench.schedule", "ocean_bench.report",
      "ocean_bench.regress"),
     ("ocean_bench.cli_data",),
@@ -187,8 +187,11 @@ def test_layers(graph):
 
 
 def test_config_imports_only_leaves(graph):
-    above = sorted(graph["ocean_bench.config"] - leaves(graph))
+    """And ``numerics``, the numeric path, which imports only leaves (its products: ``openblas``)."""
+    above = sorted(graph["ocean_bench.config"] - leaves(graph) - {"ocean_bench.numerics"})
     assert not above, f"ocean_bench.config imports non-leaf modules {above}"
+    above = sorted(graph["ocean_bench.numerics"] - leaves(graph))
+    assert not above, f"ocean_bench.numerics imports non-leaf modules {above}"
 
 
 def test_store_tasks_and_nn_are_leaves(graph):

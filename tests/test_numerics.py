@@ -56,7 +56,7 @@ def _portable_run(tmp_path: Path, name: str, forced: dict, path: str = "portable
                 "--results", str(res)], tmp_path / f"cache-{name}", forced)
     assert out.returncode == 0, out.stderr
     man = json.loads(next((res / "single" / "_manifests").glob("*.json")).read_text())
-    assert man["record"]["numerics"] == path and man["config"]["numerics"] == path
+    assert man["record"]["numerics"] == numerics.label(path) and man["config"]["numerics"] == path
     return _scores(res)
 
 
@@ -128,9 +128,12 @@ def test_this_test_process_is_not_portable_once_torch_has_chosen_its_kernels(mon
 
 def test_portable_records_compare_without_the_cpu_model():
     base = {"torch_threads": 1, "torch": "2", "numpy": "2", "gymnasium": "1", "mujoco": "4", "device_name": "cpu"}
-    a = {**base, "numerics": "portable", "cpu_model": "AMD EPYC"}
-    b = {**base, "numerics": "portable", "cpu_model": "Intel Xeon"}
+    a = {**base, "numerics": numerics.PORTABLE_LABEL, "cpu_model": "AMD EPYC"}
+    b = {**base, "numerics": numerics.PORTABLE_LABEL, "cpu_model": "Intel Xeon"}
     assert same_numbers_expected(a, b) and not differences(a, b) and not distinct([a, b])
+    a_v1, b_v1 = {**a, "numerics": "portable"}, {**b, "numerics": "portable"}  # the path of before: vendor-dependent
+    assert not same_numbers_expected(a_v1, b_v1) and differences(a_v1, b_v1) == ["cpu_model AMD EPYC -> Intel Xeon"]
+    assert not same_numbers_expected(a_v1, a) and differences(a_v1, a) == [f"numerics portable -> {numerics.PORTABLE_LABEL}"]
     a_def, b_def = {**a, "numerics": "default"}, {**b, "numerics": "default"}
     assert not same_numbers_expected(a_def, b_def) and differences(a_def, b_def) == ["cpu_model AMD EPYC -> Intel Xeon"]
     assert not same_numbers_expected(a, {**b, "torch_threads": 2})
@@ -189,10 +192,60 @@ def test_a_cached_dataset_from_the_old_path_is_set_aside_and_made_again(tmp_path
     ds.save_npz(path)  # as written before files said what made them
     capsys.readouterr()
     again = builtin.load_builtin("hopper-random-v2", 1500)
-    assert "CPU-dependent numeric path" in capsys.readouterr().err
+    assert "generated on an unrecorded numeric path" in capsys.readouterr().err
     assert path.with_name(path.name + ".unportable").exists() and again.fingerprint == ds.fingerprint
-    ds.save_npz(path, extra={"made_with": json.dumps({"numerics": "portable", "mujoco": "3.1.0"})})
+    ds.save_npz(path, extra={"made_with": json.dumps({"numerics": "portable", "mujoco": builtin.mujoco_version()})})
+    builtin.load_builtin("hopper-random-v2", 1500)  # the portable path of before (MKL's products) is set aside too
+    assert f"generated on numeric path portable, not {numerics.PORTABLE_LABEL}" in capsys.readouterr().err
+    assert builtin.read_made_with(path) == builtin.made_with()
+    ds.save_npz(path, extra={"made_with": json.dumps({"numerics": numerics.PORTABLE_LABEL, "mujoco": "3.1.0"})})
     builtin.load_builtin("hopper-random-v2", 1500)
     err = capsys.readouterr().err
     assert "generated with MuJoCo 3.1.0" in err and len(err.strip().splitlines()) == 1
     np.testing.assert_array_equal(builtin.load_builtin("hopper-random-v2", 1500).observations, ds.observations)
+
+
+def _kernels_here(progress=None) -> dict:
+    """In a portable child: the products and sqrt against numpy's, bit for bit; other dtypes still work."""
+    import torch
+
+    torch.manual_seed(0)
+    a, b = torch.randn(3, 40, 300), torch.randn(3, 300, 7, requires_grad=True)
+    c = torch.randn(3, 1, 7)
+    y = torch.baddbmm(c, a, b)
+    y.square().sum().backward()
+    want_y = np.matmul(a.numpy(), b.detach().numpy()) + c.numpy()
+    want_grad = np.matmul(a.numpy().transpose(0, 2, 1), 2 * y.detach().numpy())
+    lin = torch.nn.Linear(300, 5)
+    x = torch.randn(8, 300)
+    v = torch.rand(1000) * 9
+    inplace = v.clone().sqrt_()
+    return {"baddbmm": bool(np.array_equal(y.detach().numpy(), want_y)),
+            "grad": bool(np.array_equal(b.grad.numpy(), want_grad)),
+            "addmm": bool(np.array_equal(lin(x).detach().numpy(), np.matmul(x.numpy(), lin.weight.detach().numpy().T)
+                                         + lin.bias.detach().numpy())),
+            "sqrt": bool(np.array_equal(torch.sqrt(v).numpy(), np.sqrt(v.numpy())))
+            and bool(np.array_equal(inplace.numpy(), np.sqrt(v.numpy()))),
+            "bf16": torch.mm(x.bfloat16(), x.bfloat16().T).dtype == torch.bfloat16,
+            "int": torch.mm(torch.ones(2, 3, dtype=torch.int64), torch.ones(3, 2, dtype=torch.int64)).tolist(),
+            "int_sqrt": torch.sqrt(torch.tensor([4, 9])).tolist(),
+            "path": numerics.current()}
+
+
+def test_the_portable_products_and_sqrt_are_numpys_openblas_bit_for_bit():
+    got = numerics.call_portable(_kernels_here)
+    assert got == {"baddbmm": True, "grad": True, "addmm": True, "sqrt": True, "bf16": True, "int": [[3, 3], [3, 3]],
+                   "int_sqrt": [2.0, 3.0], "path": "portable"}
+
+
+def test_numpy_loaded_on_another_openblas_kernel_is_refused_in_one_line():
+    """numpy reads OPENBLAS_CORETYPE once, when it loads: a process whose numpy chose another kernel cannot
+    become portable, and says so instead of computing under the portable name."""
+    env = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV}
+    env["OPENBLAS_CORETYPE"] = "Sandybridge"
+    code = ("import numpy\nfrom ocean_bench import OceanBenchError, numerics\ntry:\n    numerics.apply('portable')\n"
+            "except OceanBenchError as e:\n    print(e)\nprint(numerics.current())")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines() == ["numerics 'portable' needs numpy's OpenBLAS on its Haswell kernel; numpy was "
+                                       "loaded before the path was chosen and runs Sandybridge", "default"]

@@ -190,8 +190,11 @@ def mujoco_version() -> str:
 
 
 def made_with() -> dict[str, str]:
-    """What a built-in dataset's floats depend on: the numeric path (always portable) and MuJoCo's version."""
-    return {"numerics": "portable", "mujoco": mujoco_version()}
+    """What a built-in dataset's floats depend on: the numeric path (always portable, by its version) and
+    MuJoCo's version."""
+    from ocean_bench.numerics import PORTABLE_LABEL
+
+    return {"numerics": PORTABLE_LABEL, "mujoco": mujoco_version()}
 
 
 def read_made_with(path: Path) -> dict | None:
@@ -219,19 +222,20 @@ def generate_to(task: str, size: int | None, seed: int, path: str, rebuild: bool
 
 def _cached(path: Path, task: str, rebuild: bool) -> Dataset | None:
     """The cache file's dataset; None when it must be generated: absent, unreadable with ``rebuild`` (moved
-    aside), or made on a CPU-dependent numeric path (moved aside to ``<name>.unportable``). A file made under
-    another MuJoCo version is used, with one warning line."""
+    aside), or made on another numeric path than this version of the portable one (moved aside to
+    ``<name>.unportable``). A file made under another MuJoCo version is used, with one warning line."""
     if not path.exists():
         return None
     ds = read_cache(path, lambda p: Dataset.load_npz(p, task, "builtin"), rebuild)
     if ds is None:
         return None
     made = read_made_with(path)
-    if made is None or made.get("numerics") != "portable":
+    if made is None or made.get("numerics") != made_with()["numerics"]:
         aside = path.with_name(path.name + ".unportable")
         os.replace(path, aside)
-        print(f"warning: cache file {path} was generated on a CPU-dependent numeric path; moved to {aside.name}, "
-              "generating it again on the portable path", file=sys.stderr)
+        was = f"numeric path {made['numerics']}" if made and made.get("numerics") else "an unrecorded numeric path"
+        print(f"warning: cache file {path} was generated on {was}, not {made_with()['numerics']}; moved to "
+              f"{aside.name}, generating it again on the portable path", file=sys.stderr)
         return None
     if made.get("mujoco") != mujoco_version():
         print(f"warning: built-in {task} ({path.name}) was generated with MuJoCo {made.get('mujoco')}, this is "

@@ -166,13 +166,13 @@ def dynamics_cache_key(fingerprint: str, cfg: DynamicsConfig, seed: int) -> str:
     """Of the resolved config: MOPO and COMBO share a model, RAMBO's own settings give its own. A model
     trained on the portable numeric path (this process's, :func:`ocean_bench.numerics.current`) has keys
     of its own; the default path's keys are as they always were."""
-    from ocean_bench.numerics import current
+    from ocean_bench.numerics import current, label
 
     d = drop_unchanged("dynamics", asdict(resolve_dynamics(cfg)))
     d.pop("share_across_seeds")
     key = {"data": fingerprint, "cfg": d, "seed": seed}
     if current() != "default":
-        key["numerics"] = current()
+        key["numerics"] = label(current())
     blob = json.dumps(key, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

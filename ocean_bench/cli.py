@@ -684,12 +684,19 @@ def regress(
         table.add_row(escape(v.label()), f"{v.n_current}/{v.n_baseline}", f"{v.baseline_mean:.2f}",
                       f"{v.current_mean:.2f}", f"{v.delta:+.2f}",
                       "exact" if v.mode == "exact" else f"{v.tolerance:.2f}", *([frac] * explored),
-                      f"[{colour.get(v.verdict, 'red')}]{v.verdict}[/]")
+                      f"[{colour.get(v.verdict, 'red')}]{escape(v.verdict)}[/]"
+                      + (escape(f" ({v.why})") if v.mode == "exact" and v.why else ""))
     console.print(table)
     bad = [v for v in verdicts if not v.ok]
     exact = sum(v.mode == "exact" for v in verdicts)
     console.print(f"{len(verdicts) - len(bad)} of {len(verdicts)} cells within tolerance ({exact} judged exactly, "
                   f"{len(verdicts) - exact} by the statistical tolerance)")
+    whys = {}
+    for v in verdicts:
+        if v.mode == "statistical" and v.why and v.verdict != "missing":
+            whys.setdefault(v.why, []).append(v)
+    for why, cells in whys.items():
+        console.print(escape(f"statistical, not exact, for {len(cells)} cell(s): {why}"))
     if damaged:
         _fail(OceanBenchError(f"{len(damaged)} run file(s) of suite {s.name} could not be read (named above); "
                               f"no verdict on them: rerun `ocean-bench run suite {shlex.quote(suite)}` to retrain "

@@ -38,7 +38,7 @@ import pandas as pd
 from scipy import stats
 
 from ocean_bench import OceanBenchError, write_atomic
-from ocean_bench.record import COLUMNS, KEYS, same_numbers_expected
+from ocean_bench.record import COLUMNS, KEYS, differences, same_numbers_expected
 
 CELL = ["task", "algo", "rollout", "n", "delta", "u_T", "selection", "estimator", "lam", "profile"]
 BASELINE_COLUMNS = [*CELL, "seed", "config_hash", "run_id", "score", "frac_explored"]
@@ -131,6 +131,9 @@ class CellVerdict:
     explored_current: float = math.nan
     #: "exact" (every seed under the same record: numbers must be equal) or "statistical"
     mode: str = "statistical"
+    #: why: for a statistical cell, how its records differ from the baseline's; for numbers that differ
+    #: under the same record, the two records' CPU models and numeric path
+    why: str = ""
 
     @property
     def ok(self) -> bool:
@@ -193,8 +196,30 @@ def compare(baseline: pd.DataFrame, current: pd.DataFrame, abs_floor: float = DE
             verdict = "rollouts changed"
         out.append(CellVerdict(key, float(b_scores.mean()), float(c_scores.mean()), d, tol, len(b), len(c), verdict,
                                float(eb.mean()) if checked else math.nan, float(ec.mean()) if checked else math.nan,
-                               "exact" if exact else "statistical"))
+                               "exact" if exact else "statistical", _why(merged, exact, verdict)))
     return out
+
+
+def _why(merged: pd.DataFrame, exact: bool, verdict: str) -> str:
+    """:attr:`CellVerdict.why` of a cell's seeds (baseline and current rows merged on the seed)."""
+    pairs = [(row_record(r, "_b"), row_record(r, "_c")) for _, r in merged.iterrows()]
+    if exact:
+        if verdict == "ok":
+            return ""
+        b, c = pairs[0]
+        return (f"baseline on {b.get('cpu_model', '?')}, current on {c.get('cpu_model', '?')}, numeric path "
+                f"{c.get('numerics', '?')}")
+    if not pairs:
+        return ""
+    if any(not b for b, _ in pairs):
+        return "the baseline has no compute record"
+    if any(not c for _, c in pairs):
+        return "the current runs have no compute record"
+    found = sorted({d for b, c in pairs for d in differences(b, c)})
+    missing = sorted({k for b, c in pairs for k in set(b) ^ set(c)})
+    if found:
+        return "their records differ from the baseline's: " + "; ".join(found)
+    return f"a record lacks {', '.join(missing)}" if missing else ""
 
 
 def junit_xml(verdicts: list[CellVerdict], suite: str) -> str:
@@ -209,7 +234,7 @@ def junit_xml(verdicts: list[CellVerdict], suite: str) -> str:
         if not v.ok:
             msg = (f"{v.verdict} ({v.mode}): baseline {v.baseline_mean:.2f}, current {v.current_mean:.2f}, "
                    f"delta {v.delta:+.2f}, tolerance {v.tolerance:.2f}, explored fraction "
-                   f"{v.explored_baseline:.3f} -> {v.explored_current:.3f}")
+                   f"{v.explored_baseline:.3f} -> {v.explored_current:.3f}" + (f"; {v.why}" if v.why else ""))
             lines.append(f"    <failure message={quoteattr(msg)}/>")
         lines.append("  </testcase>")
     lines.append("</testsuite>")

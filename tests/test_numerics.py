@@ -22,7 +22,8 @@ from ocean_bench.schedule import plan_threads
 runner = CliRunner()
 
 #: paths an environment may force before the CLI starts (the CPU's own AVX-512 paths where it has them)
-FORCED = [{}, {"MKL_CBWR": "AUTO"}, {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "default"},
+FORCED = [{}, {"MKL_CBWR": "AUTO"}, {"MKL_CBWR": "AVX2", "ATEN_CPU_CAPABILITY": "default", "OPENBLAS_CORETYPE": "Sandybridge",
+                                     "OPENBLAS_NUM_THREADS": "2"},
           {"MKL_CBWR": "AVX512", "ATEN_CPU_CAPABILITY": "avx512"}, {"ATEN_CPU_CAPABILITY": "avx2"}]
 
 

@@ -179,3 +179,29 @@ def test_cell_of_a_spec_is_the_cell_of_its_result_rows(tmp_path):
     by_run = {row.run_id: tuple(getattr(row, c) for c in rg.CELL) for row in scores.itertuples()}
     for sp in load_suite(str(suite)).specs:
         assert rg.cell_of(sp) == by_run[sp.run_id]
+
+
+def _recorded(scores, cpu="AMD EPYC", numerics="portable-v2"):
+    rows = _cell_rows(scores)
+    record = {"numerics": numerics, "torch_threads": 1, "torch_interop_threads": 1, "cpu_model": cpu,
+              "device_name": "cpu", "torch": "2.13.0+cpu", "numpy": "2.4.6", "gymnasium": "1.4.0", "mujoco": "4.2.0"}
+    for k, v in record.items():
+        rows[f"record_{k}"] = v
+    return rows
+
+
+def test_exact_judging_names_the_cpu_models_and_the_path_when_numbers_differ():
+    base = _recorded([10.0, 11.0, 12.0])
+    (same,) = rg.compare(base, _recorded([10.0, 11.0, 12.0], cpu="Intel Xeon"))
+    assert same.mode == "exact" and same.verdict == "ok" and same.why == ""
+    (drift,) = rg.compare(base, _recorded([10.0, 11.0, 12.000001], cpu="Intel Xeon"))
+    assert drift.mode == "exact" and drift.verdict == "numbers differ under the same record"
+    assert drift.why == "baseline on AMD EPYC, current on Intel Xeon, numeric path portable-v2"
+    assert "baseline on AMD EPYC, current on Intel Xeon" in rg.junit_xml([drift], "ci")
+
+
+def test_a_baseline_of_the_portable_path_of_before_is_judged_statistically_and_says_why(tmp_path):
+    (v,) = rg.compare(_recorded([10.0, 11.0, 12.0], numerics="portable"), _recorded([10.0, 11.0, 12.000001]))
+    assert v.mode == "statistical" and v.verdict == "ok" and v.why == "their records differ from the baseline's: numerics portable -> portable-v2"
+    (old,) = rg.compare(_cell_rows([10.0, 11.0, 12.0]), _recorded([10.0, 11.0, 12.0]))
+    assert old.mode == "statistical" and old.why == "the baseline has no compute record"

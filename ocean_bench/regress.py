@@ -204,7 +204,7 @@ def _why(merged: pd.DataFrame, exact: bool, verdict: str) -> str:
     """:attr:`CellVerdict.why` of a cell's seeds (baseline and current rows merged on the seed)."""
     pairs = [(row_record(r, "_b"), row_record(r, "_c")) for _, r in merged.iterrows()]
     if exact:
-        if verdict == "ok":
+        if verdict != "numbers differ under the same record":
             return ""
         b, c = pairs[0]
         return (f"baseline on {b.get('cpu_model', '?')}, current on {c.get('cpu_model', '?')}, numeric path "

@@ -1,11 +1,12 @@
 """A fingerprint of the portable numeric path: the real code's numbers, hashed per component, small
 enough to compute under an emulated CPU (``qemu-x86_64 -cpu MODEL``) in well under a minute.
 
-``python -m ocean_bench.numerics_check [--set VAR=VALUE ...] [--mkl-products] [--only NAME ...]`` applies the portable path
-(then each ``--set`` over it; ``--mkl-products`` keeps MKL's products: a test of the test puts back the
-path of before) and prints one JSON object,
-``{"avx512f": ..., "aten": ..., "path": ..., "components": {name: sha1[:16]}}``. ``tests/test_cross_cpu.py`` requires one
-result natively and under emulated Intel and AMD models. Components:
+``python -m ocean_bench.numerics_check [--set VAR=VALUE ...] [--mkl-products] [--only NAME ...]``
+applies the portable path (then each ``--set`` over it; ``--mkl-products`` keeps MKL's products: a test
+of the test puts back the path of before) and prints one JSON object,
+``{"avx512f": ..., "aten": ..., "path": ..., "components": {name: sha1[:16]}}``.
+``tests/test_cross_cpu.py`` requires one result natively and under emulated Intel and AMD models.
+Components:
 
 - ``products``: fp32 ``mm`` (5x11x256 ... 2048x512x300), ``bmm`` and its weight gradient, a
   ``Linear(256, 256)`` + SiLU forward and backward;
@@ -66,8 +67,9 @@ def aten() -> str:
     reductions = [v.sum(), v.mean(), v.std(), m.logsumexp(1), m.softmax(1), m.max(1).values, m.median(1).values,
                   m.cumsum(1), torch.linalg.vector_norm(m, dim=1)]
     g = torch.Generator().manual_seed(1)
-    samples = [torch.rand(1000, generator=g), torch.randn(1000, generator=g), torch.randint(0, 100, (1000,), generator=g),
-               torch.multinomial(m.softmax(1), 3, generator=g), torch.normal(torch.zeros(500), torch.ones(500))]
+    samples = [torch.rand(1000, generator=g), torch.randn(1000, generator=g),
+               torch.randint(0, 100, (1000,), generator=g), torch.multinomial(m.softmax(1), 3, generator=g),
+               torch.normal(torch.zeros(500), torch.ones(500))]
     return _hash(*unary, *reductions, *samples)
 
 

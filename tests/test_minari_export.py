@@ -15,6 +15,7 @@ from ocean_bench.config import AgentConfig, DataSpec, DynamicsConfig, RunSpec
 from ocean_bench.data import load_dataset
 from ocean_bench.data.d4rl import d4rl_path
 from ocean_bench.data.tasks import get_task, task_hparams
+from ocean_bench.numerics import PORTABLE_LABEL
 from ocean_bench.train import run
 
 runner = CliRunner()
@@ -115,7 +116,7 @@ def test_an_export_names_the_mujoco_that_made_its_data_and_a_reader_under_anothe
     _export(TASK, "--source", "builtin", "--size", str(SIZE))
     meta_path = home / EXPORT / "data" / "metadata.json"
     meta = json.loads(meta_path.read_text())
-    assert meta["ocean_bench"]["mujoco"] == mujoco.__version__ and meta["ocean_bench"]["numerics"] == "portable"
+    assert meta["ocean_bench"]["mujoco"] == mujoco.__version__ and meta["ocean_bench"]["numerics"] == PORTABLE_LABEL
     capsys.readouterr()
     assert load_dataset(DataSpec(task=EXPORT, source="minari")).meta["mujoco"] == mujoco.__version__
     assert "MuJoCo" not in capsys.readouterr().err

@@ -22,8 +22,9 @@ from ocean_bench.schedule import plan_threads
 runner = CliRunner()
 
 #: paths an environment may force before the CLI starts (the CPU's own AVX-512 paths where it has them)
-FORCED = [{}, {"MKL_CBWR": "AUTO"}, {"MKL_CBWR": "AVX2", "ATEN_CPU_CAPABILITY": "default", "OPENBLAS_CORETYPE": "Sandybridge",
-                                     "OPENBLAS_NUM_THREADS": "2"},
+FORCED = [{}, {"MKL_CBWR": "AUTO"},
+          {"MKL_CBWR": "AVX2", "ATEN_CPU_CAPABILITY": "default", "OPENBLAS_CORETYPE": "Sandybridge",
+           "OPENBLAS_NUM_THREADS": "2"},
           {"MKL_CBWR": "AVX512", "ATEN_CPU_CAPABILITY": "avx512"}, {"ATEN_CPU_CAPABILITY": "avx2"}]
 
 
@@ -134,7 +135,8 @@ def test_portable_records_compare_without_the_cpu_model():
     assert same_numbers_expected(a, b) and not differences(a, b) and not distinct([a, b])
     a_v1, b_v1 = {**a, "numerics": "portable"}, {**b, "numerics": "portable"}  # the path of before: vendor-dependent
     assert not same_numbers_expected(a_v1, b_v1) and differences(a_v1, b_v1) == ["cpu_model AMD EPYC -> Intel Xeon"]
-    assert not same_numbers_expected(a_v1, a) and differences(a_v1, a) == [f"numerics portable -> {numerics.PORTABLE_LABEL}"]
+    assert not same_numbers_expected(a_v1, a)
+    assert differences(a_v1, a) == [f"numerics portable -> {numerics.PORTABLE_LABEL}"]
     a_def, b_def = {**a, "numerics": "default"}, {**b, "numerics": "default"}
     assert not same_numbers_expected(a_def, b_def) and differences(a_def, b_def) == ["cpu_model AMD EPYC -> Intel Xeon"]
     assert not same_numbers_expected(a, {**b, "torch_threads": 2})

@@ -202,6 +202,7 @@ def test_exact_judging_names_the_cpu_models_and_the_path_when_numbers_differ():
 
 def test_a_baseline_of_the_portable_path_of_before_is_judged_statistically_and_says_why(tmp_path):
     (v,) = rg.compare(_recorded([10.0, 11.0, 12.0], numerics="portable"), _recorded([10.0, 11.0, 12.000001]))
-    assert v.mode == "statistical" and v.verdict == "ok" and v.why == "their records differ from the baseline's: numerics portable -> portable-v2"
+    assert v.mode == "statistical" and v.verdict == "ok"
+    assert v.why == "their records differ from the baseline's: numerics portable -> portable-v2"
     (old,) = rg.compare(_cell_rows([10.0, 11.0, 12.0]), _recorded([10.0, 11.0, 12.0]))
     assert old.mode == "statistical" and old.why == "the baseline has no compute record"

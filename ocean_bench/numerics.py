@@ -116,20 +116,11 @@ def current() -> str:
 
     if any(os.environ.get(k) != v for k, v in PORTABLE_ENV.items()):
         return "default"
-    if "numpy" in sys.modules and _openblas_core() != openblas.CORE.lower():
+    if "numpy" in sys.modules and not openblas.on_core():
         return "default"
     if "torch" not in sys.modules:
         return "portable"
     return "portable" if _aten_capability() == "AVX2" and openblas.installed() else "default"
-
-
-def _openblas_core() -> str:
-    from ocean_bench import openblas
-
-    try:
-        return openblas.core().lower()
-    except OceanBenchError:
-        return "not openblas"
 
 
 def label(name: str) -> str:

@@ -65,9 +65,17 @@ def core() -> str:
     return fn().decode()
 
 
+def on_core() -> bool:
+    """numpy's OpenBLAS runs the :data:`CORE` kernel (False when numpy's BLAS is not OpenBLAS)."""
+    try:
+        return core().lower() == CORE.lower()
+    except OceanBenchError:
+        return False
+
+
 def check() -> None:
     """A one-line error unless numpy's OpenBLAS runs the :data:`CORE` kernel; its thread count is set to one."""
-    if core().lower() != CORE.lower():
+    if not on_core():
         raise OceanBenchError(f"numerics 'portable' needs numpy's OpenBLAS on its {CORE} kernel; numpy was loaded "
                               f"before the path was chosen and runs {core()}")
     _symbol(_openblas(), "openblas_set_num_threads")(1)
@@ -80,41 +88,31 @@ def _kernels(torch, np) -> dict:
     def ours(*ts) -> bool:  # all fp32, or all fp64
         return ts[0].dtype in floats and all(t.dtype == ts[0].dtype for t in ts)
 
-    def mm(a, b):
-        """(n, k) @ (k, m) -> (n, m)."""
-        out = a.new_empty((a.shape[0], b.shape[1]))
-        if not ours(a, b):
-            return torch.mm(a, b, out=out)
-        np.matmul(a.detach().numpy(), b.detach().numpy(), out=out.numpy())
-        return out
+    def product(aten):
+        """``aten`` (``torch.mm`` or ``torch.bmm``): (n, k) @ (k, m) -> (n, m), or (e, n, k) @ (e, k, m) ->
+        (e, n, m)."""
+        def kernel(a, b):
+            out = a.new_empty((*a.shape[:-1], b.shape[-1]))
+            if not ours(a, b):
+                return aten(a, b, out=out)
+            np.matmul(a.detach().numpy(), b.detach().numpy(), out=out.numpy())
+            return out
+        return kernel
 
-    def bmm(a, b):
-        """(e, n, k) @ (e, k, m) -> (e, n, m)."""
-        out = a.new_empty((a.shape[0], a.shape[1], b.shape[2]))
-        if not ours(a, b):
-            return torch.bmm(a, b, out=out)
-        np.matmul(a.detach().numpy(), b.detach().numpy(), out=out.numpy())
-        return out
+    def scaled(aten, prod):
+        """``aten`` (``torch.addmm`` or ``torch.baddbmm``): beta * c + alpha * prod(a, b), c broadcast."""
+        def kernel(c, a, b, *, beta=1, alpha=1):
+            if not ours(c, a, b):
+                return aten(c, a, b, beta=beta, alpha=alpha, out=a.new_empty((*a.shape[:-1], b.shape[-1])))
+            out = prod(a, b)
+            if alpha != 1:
+                out.mul_(alpha)
+            if beta == 0:  # c is ignored, NaN included, as ATen does
+                return out
+            return out.add_(c if beta == 1 else c * beta)
+        return kernel
 
-    def scaled_sum(prod, c, beta, alpha):
-        if alpha != 1:
-            prod.mul_(alpha)
-        if beta == 0:  # c is ignored, NaN included, as ATen does
-            return prod
-        return prod.add_(c if beta == 1 else c * beta)
-
-    def addmm(c, a, b, *, beta=1, alpha=1):
-        """beta * c + alpha * (a @ b); c broadcasts to (n, m)."""
-        if not ours(c, a, b):
-            return torch.addmm(c, a, b, beta=beta, alpha=alpha, out=a.new_empty((a.shape[0], b.shape[1])))
-        return scaled_sum(mm(a, b), c, beta, alpha)
-
-    def baddbmm(c, a, b, *, beta=1, alpha=1):
-        """beta * c + alpha * (a @ b); c broadcasts to (e, n, m)."""
-        if not ours(c, a, b):
-            return torch.baddbmm(c, a, b, beta=beta, alpha=alpha,
-                                 out=a.new_empty((a.shape[0], a.shape[1], b.shape[2])))
-        return scaled_sum(bmm(a, b), c, beta, alpha)
+    mm, bmm = product(torch.mm), product(torch.bmm)
 
     def sqrt(a):
         """Correctly rounded (numpy's: one ``sqrtps`` per element)."""
@@ -132,7 +130,8 @@ def _kernels(torch, np) -> dict:
         np.sqrt(view, out=view)
         return a
 
-    return {"mm": mm, "addmm": addmm, "bmm": bmm, "baddbmm": baddbmm, "sqrt": sqrt, "sqrt_": sqrt_}
+    return {"mm": mm, "addmm": scaled(torch.addmm, mm), "bmm": bmm, "baddbmm": scaled(torch.baddbmm, bmm),
+            "sqrt": sqrt, "sqrt_": sqrt_}
 
 
 def installed() -> bool:

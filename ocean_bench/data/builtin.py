@@ -229,12 +229,12 @@ def _cached(path: Path, task: str, rebuild: bool) -> Dataset | None:
     ds = read_cache(path, lambda p: Dataset.load_npz(p, task, "builtin"), rebuild)
     if ds is None:
         return None
-    made = read_made_with(path)
-    if made is None or made.get("numerics") != made_with()["numerics"]:
+    made, want = read_made_with(path), made_with()["numerics"]
+    if made is None or made.get("numerics") != want:
         aside = path.with_name(path.name + ".unportable")
         os.replace(path, aside)
         was = f"numeric path {made['numerics']}" if made and made.get("numerics") else "an unrecorded numeric path"
-        print(f"warning: cache file {path} was generated on {was}, not {made_with()['numerics']}; moved to "
+        print(f"warning: cache file {path} was generated on {was}, not {want}; moved to "
               f"{aside.name}, generating it again on the portable path", file=sys.stderr)
         return None
     if made.get("mujoco") != mujoco_version():

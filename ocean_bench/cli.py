@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -305,7 +306,11 @@ def run_suite(
     population: str = typer.Option(None, metavar="K", help="Seeds per population (one cell's seeds trained "
                                    "together in one process): K >= 1; 1 trains each run alone. Default: all of "
                                    "a cell's seeds, capped so memory fits."),
-    address: str = typer.Option(None, help="Ray cluster address ('auto', host:port); none: a local instance."),
+    address: str = typer.Option(None, help="Ray cluster address ('auto', host:port); none: a local instance "
+                                           "(or $RAY_ADDRESS, as in a `ray job submit` driver)."),
+    gpus_per_run: float = typer.Option(None, "--gpus-per-run", help="Ray: GPUs each population's task asks "
+                                       "for, with --device cuda (fractional: populations share a GPU); Ray "
+                                       "sets the task's CUDA_VISIBLE_DEVICES."),
     results: Path = typer.Option(Path("results"), help="Results root (shared by all nodes for --backend ray)."),
     device: str = typer.Option(None, help="cpu | cuda | cuda:N for every run (not part of run ids); default: "
                                           "the suite's (cpu)."),
@@ -315,6 +320,7 @@ def run_suite(
     """Run every run of a suite that is not done yet (finished runs are skipped, interrupted ones resume,
     damaged ones are moved to <results>/<suite>/_damaged/ and trained again), the seeds of each cell
     grouped into populations."""
+    from ocean_bench.config import devices_elsewhere
     from ocean_bench.schedule import (
         group_populations,
         plan_threads,
@@ -326,20 +332,23 @@ def run_suite(
     from ocean_bench.store import check_writable, move_aside
 
     try:
-        s, specs = _load(suite, profile, seeds, only)
         if backend not in ("local", "ray"):
             raise OceanBenchError(f"unknown backend {backend!r}; valid: local, ray")
+        # on Ray the GPUs are the workers' (the driver may have none): a CUDA device is checked there
+        with devices_elsewhere() if backend == "ray" else contextlib.nullcontext():
+            s, specs = _load(suite, profile, seeds, only)
+            if device is not None:
+                specs = [dataclasses.replace(sp, device=device) for sp in specs]
         check_machine_bounds(backend, workers, threads)
+        check_gpus(backend, gpus_per_run, sorted({sp.device for sp in specs}))
         k = _population_size(population)
-        if device is not None:
-            specs = [dataclasses.replace(sp, device=device) for sp in specs]
         specs = _with_numerics(specs, numerics)
     except OceanBenchError as exc:
         _fail(exc)
     if not specs:
         _fail(OceanBenchError(f"suite {s.name}: no run matches --only {' '.join(only or [])}"))
     if dry_run:
-        _print_matrix(s, specs, group_populations(specs, k))
+        _print_matrix(s, specs, group_populations(specs, k), gpus_per_run)
         if backend == "local" and threads is not None and workers * threads > (os.cpu_count() or 1):
             _warn(f"--workers {workers} x --threads {threads} = {workers * threads} threads on "
                   f"{os.cpu_count() or 1} cores: the machine is oversubscribed (a step can be many times slower); "
@@ -374,14 +383,38 @@ def run_suite(
                   + (f" in {_populations_line(pops)}" if todo else ""))
     if not todo:
         return
-    outcome = _run_with_progress(pops, results, backend, workers, address, pop_threads)
+    outcome = _run_with_progress(pops, results, backend, workers, address, pop_threads, gpus_per_run)
     failed = [rid for rid, st in outcome.items() if st == "failed"]
     skipped = [rid for rid, st in outcome.items() if st == "skipped"]
-    console.print(escape(f"suite {s.name}: {len(outcome) - len(failed) - len(skipped)} finished, {len(failed)} failed"
+    lost = [rid for rid, st in outcome.items() if st == "interrupted"]
+    console.print(escape(f"suite {s.name}: {len(outcome) - len(failed) - len(skipped) - len(lost)} finished, "
+                         f"{len(failed)} failed"
                          + (f", {len(skipped)} skipped (another process has them)" if skipped else "")
+                         + (f", {len(lost)} interrupted (a Ray node or worker was lost: `run suite` again "
+                            "resumes them from their checkpoints)" if lost else "")
                          + (f"; see `ocean-bench status {shlex.quote(suite)}`" if failed else "")))
-    if failed:
+    if failed or lost:
         raise typer.Exit(1)
+
+
+def check_gpus(backend: str, gpus_per_run: float | None, devices: list[str]) -> None:
+    """``--gpus-per-run``: a number in (0, 64], only on Ray and only with every run on ``cuda``; a Ray
+    suite on ``cuda`` must ask for it (a task that asks for no GPU sees them all and trains on the first,
+    every task on one GPU)."""
+    cuda = [d for d in devices if d.startswith("cuda")]
+    if gpus_per_run is None:
+        if backend == "ray" and cuda:
+            raise OceanBenchError(f"--device {cuda[0]} on --backend ray needs --gpus-per-run (e.g. 1, or 0.5 for "
+                                  "two populations per GPU): a Ray task that asks for no GPU sees every GPU of its "
+                                  "node and trains on the first")
+        return
+    if backend != "ray":
+        raise OceanBenchError("--gpus-per-run is for --backend ray; the local backend trains on --device")
+    if not 0 < gpus_per_run <= 64:
+        raise OceanBenchError(f"--gpus-per-run must be in (0, 64], got {gpus_per_run:g}")
+    if devices != ["cuda"]:
+        raise OceanBenchError(f"--gpus-per-run needs --device cuda (Ray picks the GPU), got device "
+                              f"{', '.join(devices)}")
 
 
 def _with_numerics(specs: list, numerics: str | None) -> list:
@@ -424,7 +457,7 @@ def _sizes(sizes: list[int]) -> str:
 
 
 def _run_with_progress(pops, results: Path, backend: str, workers: int, address: str | None,
-                       threads: list[int]) -> dict:
+                       threads: list[int], gpus_per_run: float | None = None) -> dict:
     """Train ``pops`` (``threads``: torch threads of each) with live progress; run_id -> outcome."""
     import time as _time
 
@@ -439,7 +472,7 @@ def _run_with_progress(pops, results: Path, backend: str, workers: int, address:
     overall = bar.add_task("[bold]suite", total=len(todo))
     run_bars: dict[str, int] = {}
     running: dict[str, object] = {}
-    counts = {"done": 0, "failed": 0, "skipped": 0}
+    counts = {"done": 0, "failed": 0, "skipped": 0, "interrupted": 0}
     last_line = [_time.monotonic()]
 
     def on_event(kind: str, spec, err: str | None) -> None:
@@ -477,7 +510,8 @@ def _run_with_progress(pops, results: Path, backend: str, workers: int, address:
             if backend == "ray":
                 from ocean_bench.schedule.ray import run_ray
 
-                return run_ray(pops, results, address=address, cpus_per_run=threads, on_event=on_event, poll=poll)
+                return run_ray(pops, results, address=address, cpus_per_run=threads, gpus_per_run=gpus_per_run,
+                               on_event=on_event, poll=poll)
             from ocean_bench.schedule.local import run_local
 
             return run_local(pops, results, workers=workers, threads=threads, on_event=on_event, poll=poll)
@@ -489,9 +523,9 @@ def _run_with_progress(pops, results: Path, backend: str, workers: int, address:
             raise typer.Exit(130) from None
 
 
-def _print_matrix(s, specs, pops: list[list]) -> None:
+def _print_matrix(s, specs, pops: list[list], gpus_per_run: float | None = None) -> None:
     """The matrix (a row per cell: its seeds and the sizes P of the populations they train in), the
-    population count and the estimated cost."""
+    population count and the estimated cost (with ``gpus_per_run``, the GPU-hours Ray's tasks hold)."""
     from rich.table import Table
 
     from ocean_bench.estimate import estimate_seconds, rates_for_estimate
@@ -516,6 +550,11 @@ def _print_matrix(s, specs, pops: list[list]) -> None:
     dev = specs[0].device
 
     path = specs[0].numerics if len({sp.numerics for sp in specs}) == 1 else "default"
+    if dev.startswith("cuda") and not _rates_here(dev, sorted(set(size.values())), path):
+        console.print(f"{len(specs)} runs in {_populations_line(pops)}, {total_steps:,} gradient steps; cost "
+                      f"unknown here: this machine keeps no {dev} rates and has no GPU to measure them "
+                      "(`ocean-bench bench --device cuda` keeps them on a GPU machine)")
+        return
     rates = {p: rates_for_estimate(dev, p, path) for p in sorted(set(size.values()))}
 
     def cost(group) -> float:
@@ -527,6 +566,10 @@ def _print_matrix(s, specs, pops: list[list]) -> None:
                   f"data generation and dynamics training)")
     for line in dict.fromkeys(f"  P = {p}: {source}" for p, (_, source) in rates.items()):
         console.print(escape(line), highlight=False)
+    if gpus_per_run:
+        console.print(f"  --gpus-per-run {gpus_per_run:g}: each population's Ray task holds {gpus_per_run:g} GPU "
+                      f"while it trains, {cost(specs) * gpus_per_run:.1f} GPU-hours in all at these rates (populations "
+                      "that share a GPU train slower, so more)")
     from ocean_bench.config import MODEL_FREE
 
     free = [sp for sp in specs if sp.agent.algo in MODEL_FREE]
@@ -538,6 +581,17 @@ def _print_matrix(s, specs, pops: list[list]) -> None:
         rest = [sp for sp in specs if sp.agent.algo not in MODEL_FREE]
         if rest:
             console.print(f"  model-based runs: {len(rest)} runs, {cost(rest):.1f} {unit}-hours")
+
+
+def _rates_here(device: str, sizes: list[int], numerics: str) -> bool:
+    """True when a cost estimate on ``device`` can be had here: kept (or scaled) rates for every
+    population size, or the GPU to measure them."""
+    import torch
+
+    from ocean_bench.estimate import kept_rates, scaled_rates
+
+    return torch.cuda.is_available() or all(kept_rates(device, p, numerics) is not None
+                                            or scaled_rates(device, p, numerics) is not None for p in sizes)
 
 
 def _print_missing_minari(specs) -> None:

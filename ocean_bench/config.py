@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import hashlib
 import json
 import math
@@ -163,9 +165,23 @@ def check_ranges(section: str | None, obj) -> None:
             check_range(key, getattr(obj, key[len(prefix):]), rule)
 
 
+_DEVICES_HERE = contextvars.ContextVar("devices_here", default=True)
+
+
+@contextlib.contextmanager
+def devices_elsewhere():
+    """Within the block, :func:`check_device` checks a device's name only: the runs train on other
+    machines (Ray's workers, whose GPUs the driver may lack), which check it themselves."""
+    token = _DEVICES_HERE.set(False)
+    try:
+        yield
+    finally:
+        _DEVICES_HERE.reset(token)
+
+
 def check_device(device: str) -> None:
     """One-line error unless torch can run on ``device`` here: "cpu", or "cuda" / "cuda:N" with that GPU
-    visible."""
+    visible (within :func:`devices_elsewhere`: a valid name)."""
     if device == "cpu":
         return
     import torch
@@ -176,6 +192,8 @@ def check_device(device: str) -> None:
         dev = None
     if dev is None or dev.type not in ("cpu", "cuda"):
         raise OceanBenchError(f"unknown device {device!r}; valid: cpu, cuda, cuda:N")
+    if not _DEVICES_HERE.get():
+        return
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise OceanBenchError(f"device {device!r}: no CUDA GPU is visible to torch here; use --device cpu")
     if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():

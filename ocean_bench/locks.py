@@ -41,3 +41,23 @@ def try_lock(target: Path):
             yield True
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def held(target: Path) -> bool:
+    """True when a live process holds ``<target>.lock`` (tested by taking it for a moment, so a
+    ``try_lock`` at that very moment may see it held; used only for a run whose process is on another
+    host, where no pid can be checked)."""
+    lock = Path(str(target) + ".lock")
+    try:
+        fh = open(lock, "rb")
+    except OSError:
+        return False
+    with fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        except OSError:
+            return False
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        return False

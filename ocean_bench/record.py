@@ -8,6 +8,8 @@ cached dynamics model carries it too, and ``status`` / ``report`` flag a cell wh
 
 from __future__ import annotations
 
+import os
+
 from ocean_bench.numerics import PORTABLE_LABEL, cpu_model, current, label
 
 #: the record's keys that the numbers depend on (a difference in any of them is another sample);
@@ -36,10 +38,13 @@ def compute_record(device: str = "cpu") -> dict:
     import numpy
     import torch
 
-    return {"numerics": label(current()), "torch_threads": torch.get_num_threads(),
-            "torch_interop_threads": torch.get_num_interop_threads(),
-            "cpu_model": cpu_model(), "device_name": device_name(device), "torch": torch.__version__,
-            "numpy": numpy.__version__, "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__}
+    rec = {"numerics": label(current()), "torch_threads": torch.get_num_threads(),
+           "torch_interop_threads": torch.get_num_interop_threads(),
+           "cpu_model": cpu_model(), "device_name": device_name(device), "torch": torch.__version__,
+           "numpy": numpy.__version__, "gymnasium": gymnasium.__version__, "mujoco": mujoco.__version__}
+    if str(device).startswith("cuda"):  # which physical GPU "cuda:0" is, under Ray (or any scheduler)
+        rec["cuda_visible_devices"] = os.environ.get("CUDA_VISIBLE_DEVICES")
+    return rec
 
 
 def depends_on(records: list[dict]) -> tuple[str, ...]:

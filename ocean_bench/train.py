@@ -191,7 +191,8 @@ def run(spec: RunSpec, results_root: Path, progress: Callable[[str, int, int], N
 
 
 def run_population(specs: list[RunSpec], results_root: Path,
-                   progress: Callable[[RunSpec, str, int, int], None] | None = None) -> dict:
+                   progress: Callable[[RunSpec, str, int, int], None] | None = None,
+                   placement: dict | None = None) -> dict:
     """Train ``specs`` -- seeds of one cell (equal :func:`~ocean_bench.config.population_key`) -- as one
     population in this process, and write each seed's Parquet file and manifest as a run of its own.
 
@@ -200,7 +201,8 @@ def run_population(specs: list[RunSpec], results_root: Path,
     interrupt) marks every seed failed and is raised. Resumes from the seeds'
     ``<root>/<suite>/_checkpoints/<run_id>.pt`` when every seed has one at the same step (the
     numbers are then the same as without the interruption). ``progress(spec, phase, done, total)``
-    is called for every seed as work advances (phase: data, dynamics, train)."""
+    is called for every seed as work advances (phase: data, dynamics, train). ``placement``: where a
+    scheduler put the population (a Ray task's node and GPUs), kept in each manifest."""
     specs = sorted(specs, key=lambda s: s.seed)
     if len({population_key(s) for s in specs}) != 1 or len({s.seed for s in specs}) != len(specs):
         raise OceanBenchError("a population is seeds of one cell: the specs must differ in their seed only")
@@ -212,6 +214,8 @@ def run_population(specs: list[RunSpec], results_root: Path,
         previous = previous_manifest(results_root, spec.suite, spec.run_id)
         manifests[spec.run_id] = base_manifest(spec, previous) | {"pid": os.getpid(),
                                                                   "population": [s.seed for s in specs]}
+        if placement:
+            manifests[spec.run_id]["placement"] = placement
         write_manifest(results_root, spec.suite, spec.run_id, manifests[spec.run_id])
     ckpts = [checkpoint_path(results_root, s) for s in specs]
     try:

@@ -53,13 +53,26 @@ def _pid_alive(pid: int) -> bool:
         return True
 
 
+def sigterm_as_interrupt(signum, frame):
+    """A SIGTERM handler: stop as Ctrl-C does (``kill <pid>`` is what a nohup'd suite gets)."""
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def _lock_free(target: Path) -> bool:
+    """True when no process holds ``target``'s run lock (a lock file that is not there is free)."""
+    from ocean_bench.locks import held
+
+    return not held(target)
+
+
 def run_state(root: Path, spec: RunSpec) -> RunState:
     """done: a readable Parquet with a final row and a manifest that says done (with an error when its
     state samples cannot be read: the run stands, the coverage figure leaves it out); running: a live process
-    on this host (or another host) works on it; interrupted: its process on this host is gone (it will
-    resume from its checkpoint); failed: it raised (the error's last line is kept); damaged: a file of
-    it cannot be read, or says done without the other (the reason is kept; ``run suite`` moves the
-    files aside and trains it again); missing: never started."""
+    works on it (on this host: its pid; on another: its run lock is held); interrupted: that process is
+    gone, or its manifest says so (its Ray node was lost; it will resume from its checkpoint); failed: it
+    raised (the error's last line is kept); damaged: a file of it cannot be read, or says done without the
+    other (the reason is kept; ``run suite`` moves the files aside and trains it again); missing: never
+    started."""
     parquet = run_path(root, spec.suite, spec.run_id)
     try:
         man = read_manifest(root, spec.suite, spec.run_id)
@@ -93,11 +106,16 @@ def run_state(root: Path, spec: RunSpec) -> RunState:
     if status == "failed":
         err = (man.get("error") or "").strip().splitlines()
         return RunState(spec.run_id, "failed", err[-1] if err else "unknown error")
+    if status == "interrupted":
+        return RunState(spec.run_id, "interrupted", man.get("error") or None)
     if status == "running":
-        same_host = man.get("host") == socket.gethostname()
         pid = man.get("pid")
-        if same_host and isinstance(pid, int) and not _pid_alive(pid):
-            return RunState(spec.run_id, "interrupted")
+        if man.get("host") == socket.gethostname():
+            if isinstance(pid, int) and not _pid_alive(pid):
+                return RunState(spec.run_id, "interrupted")
+        elif _lock_free(run_lock_path(root, spec)):  # on another host: its lock says whether it still runs
+            return RunState(spec.run_id, "interrupted", f"its process on {man.get('host')} is gone (its lock "
+                                                        "is free)")
         return RunState(spec.run_id, "running")
     return RunState(spec.run_id, "damaged", f"manifest of {spec.run_id} has an unknown status {status!r}")
 
@@ -268,18 +286,30 @@ def plugin_warnings(root: Path, specs: list[RunSpec]) -> list[str]:
     return out
 
 
-def mark_failed(root: Path, spec: RunSpec, error: str) -> None:
+def mark_failed(root: Path, spec: RunSpec, error: str, **extra) -> None:
     """Say in ``spec``'s manifest that it failed with ``error`` (for a run whose own process could not:
-    its worker died, or a companion of its population raised before it was trained)."""
+    its worker died, or a companion of its population raised before it was trained); ``extra`` keys are
+    added (a Ray task's ``placement``)."""
+    _mark(root, spec, status="failed", error=error, **extra)
+
+
+def mark_interrupted(root: Path, spec: RunSpec, reason: str) -> None:
+    """Say in ``spec``'s manifest that it stopped while no code failed (its Ray node was lost, its
+    worker was killed): ``interrupted``, with ``reason``; the next ``run suite`` resumes it."""
+    _mark(root, spec, status="interrupted", error=reason)
+
+
+def _mark(root: Path, spec: RunSpec, **fields) -> None:
     try:
         man = read_manifest(root, spec.suite, spec.run_id) or {"run_id": spec.run_id}
     except DamagedRun:
         man = {"run_id": spec.run_id}
-    man.update(status="failed", error=error)
+    man.update(fields)
     write_manifest(root, spec.suite, spec.run_id, man)
 
 
-def execute_population(specs: list[RunSpec], root: str, threads: int) -> list[tuple[str, str, str | None]]:
+def execute_population(specs: list[RunSpec], root: str, threads: int,
+                       placement: dict | None = None) -> list[tuple[str, str, str | None]]:
     """Train one population (one cell's seeds, :func:`group_populations`) in this process (a pool worker
     or a Ray task). Never raises: returns (run_id, "done" | "failed" | "skipped", last error line or why
     it was skipped) per member, in the order of ``specs``.
@@ -288,7 +318,8 @@ def execute_population(specs: list[RunSpec], root: str, threads: int) -> list[tu
     done by the time its lock is held, is skipped (so two suites on one folder train it once); the
     others train together (:func:`ocean_bench.train.run_population`), holding their locks until the
     population ends, each writing its own progress file. When the population raises, every member that
-    is not done fails with its error line (a member whose manifest does not say so is marked failed)."""
+    is not done fails with its error line (a member whose manifest does not say so is marked failed).
+    ``placement``: :func:`~ocean_bench.train.run_population`'s."""
     from ocean_bench.numerics import apply
 
     try:
@@ -318,7 +349,7 @@ def execute_population(specs: list[RunSpec], root: str, threads: int) -> list[tu
                 writers = {sp.run_id: ProgressWriter(progress_path(root_path, sp)) for sp in members}
                 try:
                     results = run_population(members, root_path, lambda sp, phase, done, total:
-                                             writers[sp.run_id](phase, done, total))
+                                             writers[sp.run_id](phase, done, total), placement)
                 finally:
                     for sp in members:
                         progress_path(root_path, sp).unlink(missing_ok=True)

@@ -14,15 +14,11 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from ocean_bench.config import RunSpec
-from ocean_bench.schedule import execute_population, mark_failed, run_state, threads_of_runs
+from ocean_bench.schedule import execute_population, mark_failed, run_state, sigterm_as_interrupt, threads_of_runs
 
 
 def threads_per_worker(workers: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, workers))
-
-
-def _sigterm_as_interrupt(signum, frame):
-    raise KeyboardInterrupt(f"signal {signum}")
 
 
 @contextlib.contextmanager
@@ -31,7 +27,7 @@ def _workers_stop_with_us(pool: ProcessPoolExecutor):
     workers are terminated (they would otherwise train on, orphaned, holding their runs' locks) and the
     pool is shut down without waiting. What they had checkpointed resumes on the next ``run suite``."""
     main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt) if main else None
+    previous = signal.signal(signal.SIGTERM, sigterm_as_interrupt) if main else None
     try:
         with pool:
             try:

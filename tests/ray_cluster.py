@@ -17,18 +17,31 @@ FAST_HEALTH = {"health_check_initial_delay_ms": 1000, "health_check_period_ms": 
                "health_check_failure_threshold": 3}
 
 
+#: set in the environment the cluster's own processes start with: Ray's dashboard agent (the job server)
+#: otherwise resolves the loopback GCS address to the machine's interface address, as a driver would,
+#: and never joins (the driver, ``run suite``, does not get it: it dials loopback by itself)
+LOOPBACK_RAY = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+
+
 @contextlib.contextmanager
-def loopback_cluster(nodes: list[dict], head_cpus: int = 0):
+def loopback_cluster(nodes: list[dict], head_cpus: int = 0, dashboard: bool = False):
     """Yield (cluster, worker nodes): a head with ``head_cpus`` CPUs (0: no task runs there) and a worker
     node per entry of ``nodes`` (``ray.cluster_utils.Cluster.add_node``'s arguments: ``num_cpus``,
-    ``num_gpus`` (logical GPUs), ``env_vars``). Token authentication is off (the test's processes inherit
+    ``num_gpus`` (logical GPUs), ``env_vars``); ``dashboard``: the head runs Ray's dashboard and job
+    server, on 127.0.0.1 at ``cluster.webui_url``. Token authentication is off (the drivers need
     ``RAY_AUTH_MODE=disabled``)."""
     from ray.cluster_utils import Cluster
 
-    cluster = Cluster(initialize_head=True, enable_token_auth=False, head_node_args={
-        "node_ip_address": "127.0.0.1", "num_cpus": head_cpus, "include_dashboard": False,
-        "_system_config": FAST_HEALTH})
+    saved = {k: os.environ.get(k) for k in LOOPBACK_RAY}
+    os.environ.update(LOOPBACK_RAY)
     pids = set()
+    try:
+        cluster = Cluster(initialize_head=True, enable_token_auth=False, head_node_args={
+            "node_ip_address": "127.0.0.1", "num_cpus": head_cpus, "include_dashboard": dashboard,
+            "dashboard_host": "127.0.0.1", "dashboard_port": 0, "_system_config": FAST_HEALTH})
+    except BaseException:
+        _restore(saved)
+        raise
     try:
         workers = [cluster.add_node(node_ip_address="127.0.0.1", **node) for node in nodes]
         cluster.wait_for_nodes()
@@ -41,6 +54,15 @@ def loopback_cluster(nodes: list[dict], head_cpus: int = 0):
         for pid in pids | _children(pids):  # nothing of the cluster outlives the test
             with contextlib.suppress(OSError):
                 os.kill(pid, signal.SIGKILL)
+        _restore(saved)
+
+
+def _restore(saved: dict) -> None:
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
 
 
 def raylet_pid(node) -> int:

@@ -22,6 +22,7 @@ import shlex
 from pathlib import Path
 
 import pytest
+import torch
 import typer
 from typer.main import get_command
 from typer.testing import CliRunner
@@ -168,7 +169,11 @@ def test_every_suite_run_shown_dry_runs(doc, args, fixed_rates, tmp_path, monkey
     argv = [*args, *([] if "--dry-run" in args else ["--dry-run"])]
     res = CliRunner().invoke(app, argv)
     assert res.exit_code == 0, f"{doc}: `ocean-bench {' '.join(argv)}` exited {res.exit_code}:\n{res.output}"
-    assert "gradient steps; estimated" in " ".join(res.output.split())  # the cost line, however wrapped
+    text = " ".join(res.output.split())  # however wrapped
+    if "cuda" in args and not torch.cuda.is_available():  # a GPU suite planned on a machine without a GPU
+        assert "gradient steps; cost unknown here: this machine keeps no cuda rates" in text
+    else:
+        assert "gradient steps; estimated" in text  # the cost line
 
 
 def doc_paths(doc: Path) -> list[str]:

@@ -4,10 +4,13 @@ driver, caches shared or each node's own, a node that cannot write the results, 
 
 import json
 import os
+import re
 import signal
 import subprocess
+import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -16,6 +19,7 @@ import torch
 pytest.importorskip("ray")
 
 from ray_cluster import (  # noqa: E402
+    LOOPBACK_RAY,
     _children,
     can_unshare,
     cli,
@@ -29,7 +33,8 @@ from ray_cluster import (  # noqa: E402
 from ocean_bench.store import read_manifest  # noqa: E402
 from ocean_bench.suites import load_suite  # noqa: E402
 
-ENV = {**os.environ, "RAY_AUTH_MODE": "disabled", "COLUMNS": "200", "PYTHONUNBUFFERED": "1"}
+ENV = {**{k: v for k, v in os.environ.items() if k not in LOOPBACK_RAY}, "RAY_AUTH_MODE": "disabled", "COLUMNS": "200",
+       "PYTHONUNBUFFERED": "1"}
 
 
 def _suite(tmp_path) -> str:
@@ -131,7 +136,7 @@ def test_bad_ray_flags_are_one_line_within_seconds(tmp_path):
         (("--backend", "ray", "--address", "127.0.0.1:1"), "cannot connect to Ray at 127.0.0.1:1: nothing listens"),
         (("--backend", "ray", "--address", "no-port"), "--address must be 'auto' or host:port"),
         (("--backend", "ray", "--gpus-per-run", "1"), "--gpus-per-run needs --device cuda"),
-        (("--gpus-per-run", "1", "--device", "cuda"), "--gpus-per-run is for --backend ray"),
+        (("--gpus-per-run", "1"), "--gpus-per-run is for --backend ray"),
         (("--backend", "ray", "--device", "cuda"), "--device cuda on --backend ray needs --gpus-per-run"),
         (("--backend", "ray", "--device", "cuda", "--gpus-per-run", "0"), "--gpus-per-run must be in (0, 64]"),
     ]
@@ -234,3 +239,33 @@ def test_a_node_that_cannot_write_the_results_fails_its_runs_in_one_line(tmp_pat
 
 def _alive_nodes(cluster) -> int:
     return sum(bool(n.get("Alive")) for n in cluster.global_state.node_table())
+
+
+@pytest.mark.slow
+def test_a_suite_submitted_as_a_ray_job_runs_on_the_cluster_and_status_shows_it(tmp_path, local_numbers):
+    """``ray job submit -- ocean-bench run suite ...``: the job's driver joins the cluster through
+    ``$RAY_ADDRESS`` (no --address); ``status`` from another shell shows its runs in progress."""
+    suite, res = _suite(tmp_path), tmp_path / "res"
+    ray_cli = Path(sys.executable).parent / "ray"
+    with loopback_cluster([{"num_cpus": 1}, {"num_cpus": 1}], dashboard=True) as (c, nodes):
+        jobs = f"http://{c.webui_url}"
+        sub = subprocess.run([str(ray_cli), "job", "submit", "--address", jobs, "--submission-id", "ocean-suite",
+                              "--no-wait", "--", str(Path(sys.executable).parent / "ocean-bench"), "run", "suite",
+                              suite, "--results", str(res), "--backend", "ray", "--threads", "1"],
+                             env=ENV, capture_output=True, text=True, timeout=120)
+        assert sub.returncode == 0, sub.stdout + sub.stderr
+        seen = []
+
+        def in_progress() -> bool:
+            st = subprocess.run(cli("status", suite, "--results", str(res)), env=ENV, capture_output=True, text=True)
+            seen.append(st.stdout)
+            return re.search(r"\b[1-9]\d* running", st.stdout) is not None
+
+        wait_for(in_progress, 300, "status to show a run in progress")
+        logs = subprocess.run([str(ray_cli), "job", "logs", "--address", jobs, "--follow", "ocean-suite"], env=ENV,
+                              capture_output=True, text=True, timeout=600)
+        status = subprocess.run([str(ray_cli), "job", "status", "--address", jobs, "ocean-suite"], env=ENV,
+                                capture_output=True, text=True, timeout=60)
+        assert "SUCCEEDED" in status.stdout + status.stderr, logs.stdout + status.stdout + status.stderr
+    assert "suite sched: 2 finished, 0 failed" in logs.stdout, logs.stdout
+    pd.testing.assert_frame_equal(_numbers(res), local_numbers)

@@ -262,7 +262,7 @@ def test_a_population_claims_each_member_and_skips_those_held_or_done(tmp_path, 
     _finish(res, done)
     trained = []
 
-    def fake_population(members, root, progress):
+    def fake_population(members, root, progress, placement=None):
         trained.append([sp.run_id for sp in members])
         for sp in members:
             with try_lock(run_lock_path(root, sp)) as free:
@@ -290,7 +290,7 @@ def test_a_failing_population_fails_its_members_that_are_not_done(tmp_path, monk
     first, second, third, fourth, _ = pop
     res = tmp_path / "res"
 
-    def fake_population(members, root, progress):
+    def fake_population(members, root, progress, placement=None):
         _finish(root, members[0])  # trained before the failure
         write_manifest(root, second.suite, second.run_id, {"run_id": second.run_id, "status": "failed",
                                                             "error": "RuntimeError: boom"})  # the one that raised
@@ -304,7 +304,7 @@ def test_a_failing_population_fails_its_members_that_are_not_done(tmp_path, monk
     assert run_state(res, second).error == "RuntimeError: boom"
     assert run_state(res, third).state == "failed" and run_state(res, third).error == out[2][2]
     # a population that returns with a member not done: that member is not reported done
-    monkeypatch.setattr(train, "run_population", lambda members, root, progress: None)
+    monkeypatch.setattr(train, "run_population", lambda members, root, progress, placement=None: None)
     assert execute_population([fourth], str(res), 1) == [
         (fourth.run_id, "failed", "its population ended but the run is missing")]
 
@@ -359,3 +359,27 @@ def test_a_killed_worker_fails_the_members_of_its_population_it_had_started(tmp_
     assert run_state(res, s0).state == "failed" and "worker process died" in run_state(res, s0).error
     second = run_state(res, s1)
     assert second.state == "done" or (second.state == "failed" and "worker process died" in second.error)
+
+
+def test_a_run_of_another_host_is_running_while_its_lock_is_held_and_interrupted_after(tmp_path):
+    """On another host no pid can be checked: the run lock (in the shared results path) says it."""
+    (spec,) = load_suite(str(_suite(tmp_path, ["mbpo"]))).specs
+    res = tmp_path / "res"
+    write_manifest(res, spec.suite, spec.run_id, {"run_id": spec.run_id, "status": "running", "host": "other-node",
+                                                  "pid": 1})
+    with try_lock(run_lock_path(res, spec)) as held:
+        assert held and run_state(res, spec).state == "running"
+    state = run_state(res, spec)
+    assert state.state == "interrupted" and "its process on other-node is gone" in state.error
+
+
+def test_a_manifest_that_says_interrupted_is_interrupted_with_its_reason(tmp_path):
+    from ocean_bench.schedule import mark_interrupted
+
+    (spec,) = load_suite(str(_suite(tmp_path, ["mbpo"]))).specs
+    res = tmp_path / "res"
+    mark_interrupted(res, spec, "its Ray node was lost (NodeDiedError); rerun to resume")
+    assert run_state(res, spec).state == "interrupted"
+    assert run_state(res, spec).error == "its Ray node was lost (NodeDiedError); rerun to resume"
+    st = runner.invoke(app, ["status", str(tmp_path / "sched.toml"), "--results", str(res)], env={"COLUMNS": "400"})
+    assert st.exit_code == 0 and "1 interrupted" in st.output and "its Ray node was lost" in st.output

@@ -24,19 +24,20 @@ LOOPBACK_RAY = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 
 
 @contextlib.contextmanager
-def loopback_cluster(nodes: list[dict], head_cpus: int = 0, dashboard: bool = False):
+def loopback_cluster(nodes: list[dict], head_cpus: int = 0, dashboard: bool = False, token: str | None = None):
     """Yield (cluster, worker nodes): a head with ``head_cpus`` CPUs (0: no task runs there) and a worker
     node per entry of ``nodes`` (``ray.cluster_utils.Cluster.add_node``'s arguments: ``num_cpus``,
     ``num_gpus`` (logical GPUs), ``env_vars``); ``dashboard``: the head runs Ray's dashboard and job
     server, on 127.0.0.1 at ``cluster.webui_url``. Token authentication is off (the drivers need
-    ``RAY_AUTH_MODE=disabled``)."""
+    ``RAY_AUTH_MODE=disabled``), or with ``token`` on, with that token."""
     from ray.cluster_utils import Cluster
 
-    saved = {k: os.environ.get(k) for k in LOOPBACK_RAY}
-    os.environ.update(LOOPBACK_RAY)
+    env = {**LOOPBACK_RAY, **({"RAY_AUTH_TOKEN": token} if token else {})}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
     pids = set()
     try:
-        cluster = Cluster(initialize_head=True, enable_token_auth=False, head_node_args={
+        cluster = Cluster(initialize_head=True, enable_token_auth=bool(token), head_node_args={
             "node_ip_address": "127.0.0.1", "num_cpus": head_cpus, "include_dashboard": dashboard,
             "dashboard_host": "127.0.0.1", "dashboard_port": 0, "_system_config": FAST_HEALTH})
     except BaseException:

@@ -130,6 +130,21 @@ def test_a_cluster_refuses_what_no_node_has(tmp_path):
     assert not list((tmp_path / "res").rglob("*.json"))  # no run started
 
 
+def test_a_driver_without_the_clusters_token_is_refused_in_one_line(tmp_path):
+    suite = _suite(tmp_path)
+    with loopback_cluster([{"num_cpus": 1}], token="0123456789abcdef" * 4) as (c, nodes):
+        for env in ({"RAY_AUTH_MODE": "disabled"}, {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": "f" * 64}):
+            t0 = time.monotonic()
+            out = subprocess.run(cli("run", "suite", suite, "--results", str(tmp_path / "res"), "--threads", "1",
+                                     "--backend", "ray", "--address", c.address), env={**ENV, **env},
+                                 capture_output=True, text=True, timeout=120)
+            assert out.returncode == 2, out.stdout + out.stderr
+            err = out.stderr.strip().splitlines()
+            assert len(err) == 1 and f"cannot join the Ray cluster at {c.address}: " in err[0], out.stderr
+            assert "the driver needs the cluster's token" in err[0]
+            assert time.monotonic() - t0 < 60
+
+
 def test_bad_ray_flags_are_one_line_within_seconds(tmp_path):
     suite = _suite(tmp_path)
     cases = [
@@ -266,6 +281,27 @@ def test_a_suite_submitted_as_a_ray_job_runs_on_the_cluster_and_status_shows_it(
                               capture_output=True, text=True, timeout=600)
         status = subprocess.run([str(ray_cli), "job", "status", "--address", jobs, "ocean-suite"], env=ENV,
                                 capture_output=True, text=True, timeout=60)
-        assert "SUCCEEDED" in status.stdout + status.stderr, logs.stdout + status.stdout + status.stderr
+        assert "Job 'ocean-suite' succeeded" in status.stdout, logs.stdout + status.stdout + status.stderr
     assert "suite sched: 2 finished, 0 failed" in logs.stdout, logs.stdout
     pd.testing.assert_frame_equal(_numbers(res), local_numbers)
+
+
+def test_the_dry_run_counts_the_gpu_hours_the_tasks_hold(tmp_path, monkeypatch):
+    """With GPU rates known (fixed here), the dry run of a Ray GPU suite prints the GPU-hours --gpus-per-run
+    holds: the suite's GPU-hours times the GPUs of a task."""
+    import collections
+
+    from typer.testing import CliRunner
+
+    from ocean_bench import cli as cli_mod
+    from ocean_bench import estimate
+
+    monkeypatch.setattr(estimate, "measured_rates", lambda *a, **k: collections.defaultdict(lambda: 100.0))
+    monkeypatch.setattr(cli_mod, "_rates_here", lambda *a: True)
+    base = ["run", "suite", _suite(tmp_path), "--profile", "paper", "--dry-run", "--backend", "ray", "--device", "cuda"]
+    out = CliRunner().invoke(cli_mod.app, [*base, "--gpus-per-run", "0.5"], env={"COLUMNS": "300"})
+    assert out.exit_code == 0, out.output
+    hours = float(re.search(r"estimated ([\d.]+) GPU-hours", out.output).group(1))
+    held = float(re.search(r"--gpus-per-run 0.5: each population's Ray task holds 0.5 GPU while it trains, "
+                           r"([\d.]+) GPU-hours in all", out.output).group(1))
+    assert hours > 1 and held == pytest.approx(hours * 0.5, abs=0.06)

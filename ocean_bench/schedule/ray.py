@@ -18,6 +18,8 @@ import logging
 import os
 import signal
 import socket
+import sys
+import tempfile
 import threading
 import time
 import uuid
@@ -110,6 +112,25 @@ class _NotMainThread(logging.Filter):
         return "SIGTERM handler is not set" not in record.getMessage()
 
 
+@contextlib.contextmanager
+def _stderr_kept_if(keep: Callable[[], bool]):
+    """Hold what is written to file descriptor 2 in the block (Ray's C++ log lines too) and pass it on
+    only if ``keep()`` at its end: a join that fails is said in one line, not beside Ray's own."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            if keep():
+                held.seek(0)
+                os.write(2, held.read())
+
+
 def connect(ray, address: str | None) -> bool:
     """Join the cluster at ``address`` (:func:`_cluster_address`), or start a local instance; True when
     this call did (and so shuts it down). One-line errors, within seconds where nothing listens, and
@@ -147,8 +168,9 @@ def connect(ray, address: str | None) -> bool:
     quiet = _NotMainThread()
     logging.getLogger("ray._private.worker").addFilter(quiet)
     try:
-        t.start()
-        t.join(CONNECT_TIMEOUT_S)
+        with _stderr_kept_if(lambda: outcome[:1] == [None]):
+            t.start()
+            t.join(CONNECT_TIMEOUT_S)
     finally:
         logging.getLogger("ray._private.worker").removeFilter(quiet)
     if not outcome:

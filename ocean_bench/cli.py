@@ -7,6 +7,7 @@ import dataclasses
 import math
 import os
 import shlex
+import signal
 import sys
 from pathlib import Path
 
@@ -104,6 +105,7 @@ def run_single(
     from ocean_bench.config import AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec, override
     from ocean_bench.data.tasks import is_minari_id
     from ocean_bench.profiles import apply_profile
+    from ocean_bench.schedule import sigterm_as_interrupt
     from ocean_bench.store import check_writable
     from ocean_bench.suites import resolve_sources
     from ocean_bench.train import run
@@ -146,10 +148,17 @@ def run_single(
                 tasks[phase] = bar.add_task(phase, total=total or None)
             bar.update(tasks[phase], completed=done, total=total or None)
 
+        previous = signal.signal(signal.SIGTERM, sigterm_as_interrupt)  # `kill <pid>` stops it as Ctrl-C does
         try:
             df = run(spec, results, progress)
         except OceanBenchError as exc:
             _fail(exc)
+        except KeyboardInterrupt:
+            print(f"interrupted: {spec.run_id} keeps its last checkpoint; the same `run single` resumes it",
+                  file=sys.stderr, flush=True)
+            raise typer.Exit(130) from None
+        finally:
+            signal.signal(signal.SIGTERM, previous)
     last = df.iloc[-1]
     console.print(
         f"done {spec.run_id}: normalized score {last.normalized_score_mean:.1f} "
@@ -286,7 +295,10 @@ def _load(suite: str, profile: str | None, seeds: str | None, only: list[str] | 
     from ocean_bench.suites import filter_specs, load_suite, parse_seeds
 
     s = load_suite(suite, profile=profile, seeds=parse_seeds(seeds), reading=reading)
-    return s, filter_specs(s.specs, only or [])
+    specs = filter_specs(s.specs, only or [])
+    if not specs:  # a typo in --only must not read as "nothing to do" or an empty table
+        raise OceanBenchError(f"suite {s.name}: no run matches --only {' '.join(only or [])}")
+    return s, specs
 
 
 @run_app.command("suite")
@@ -345,8 +357,6 @@ def run_suite(
         specs = _with_numerics(specs, numerics)
     except OceanBenchError as exc:
         _fail(exc)
-    if not specs:
-        _fail(OceanBenchError(f"suite {s.name}: no run matches --only {' '.join(only or [])}"))
     if dry_run:
         _print_matrix(s, specs, group_populations(specs, k), gpus_per_run)
         if backend == "local" and threads is not None and workers * threads > (os.cpu_count() or 1):
@@ -390,8 +400,8 @@ def run_suite(
     console.print(escape(f"suite {s.name}: {len(outcome) - len(failed) - len(skipped) - len(lost)} finished, "
                          f"{len(failed)} failed"
                          + (f", {len(skipped)} skipped (another process has them)" if skipped else "")
-                         + (f", {len(lost)} interrupted (a Ray node or worker was lost: `run suite` again "
-                            "resumes them from their checkpoints)" if lost else "")
+                         + (f", {len(lost)} interrupted (their worker process or Ray node was lost: `run suite` "
+                            "again resumes them from their checkpoints)" if lost else "")
                          + (f"; see `ocean-bench status {shlex.quote(suite)}`" if failed else "")))
     if failed or lost:
         raise typer.Exit(1)
@@ -686,8 +696,6 @@ def regress(
         check_range("--abs-floor", abs_floor, ">= 0")
         check_range("--alpha", alpha, "(0, 1)")
         s, specs = _load(suite, profile, seeds, only, reading=True)
-        if not specs:
-            raise OceanBenchError(f"suite {s.name}: no run matches --only {' '.join(only)}")
         frames, missing, damaged = [], 0, []
         for sp in specs:
             f = run_path(results, sp.suite, sp.run_id)
@@ -709,8 +717,14 @@ def regress(
                                  f"cells"))
             return
         base = rg.read_baseline(baseline)
+        ours = rg.baseline_cells(base, {rg.cell_of(sp) for sp in specs})
+        if ours.empty and not only:  # another suite's baseline: every cell would read as missing
+            raise OceanBenchError(f"baseline {baseline} has no cell of suite {s.name}: its runs are of profile "
+                                  f"{', '.join(sorted(base['profile'].astype(str).unique()))} on "
+                                  f"{', '.join(sorted(base['task'].astype(str).unique()))}; pass suite {s.name}'s "
+                                  "own baseline")
         if only:  # judge the baseline's cells that --only selects
-            base = rg.baseline_cells(base, {rg.cell_of(sp) for sp in specs})
+            base = ours
     except OceanBenchError as exc:
         _fail(exc)
     verdicts = rg.compare(base, current, abs_floor=abs_floor, alpha=alpha)
@@ -742,9 +756,11 @@ def regress(
                       + (escape(f" ({v.why})") if v.mode == "exact" and v.why else ""))
     console.print(table)
     bad = [v for v in verdicts if not v.ok]
-    exact = sum(v.mode == "exact" for v in verdicts)
+    missing = sum(v.verdict == "missing" for v in verdicts)
+    exact = sum(v.mode == "exact" and v.verdict != "missing" for v in verdicts)
     console.print(f"{len(verdicts) - len(bad)} of {len(verdicts)} cells within tolerance ({exact} judged exactly, "
-                  f"{len(verdicts) - exact} by the statistical tolerance)")
+                  f"{len(verdicts) - exact - missing} by the statistical tolerance"
+                  + (f", {missing} missing: not judged" if missing else "") + ")")
     whys = {}
     for v in verdicts:
         if v.mode == "statistical" and v.why and v.verdict != "missing":

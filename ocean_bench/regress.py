@@ -107,6 +107,9 @@ def _equal(a: np.ndarray, b: np.ndarray) -> bool:
 def read_baseline(path: Path) -> pd.DataFrame:
     if not path.exists():
         raise OceanBenchError(f"baseline {path} does not exist; create it with --update-baseline")
+    if path.is_dir():
+        raise OceanBenchError(f"baseline {path} is a folder; a baseline is one Parquet file "
+                              "(e.g. baselines/ci.parquet)")
     try:
         df = pd.read_parquet(path)
     except Exception as exc:

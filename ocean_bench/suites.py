@@ -337,7 +337,12 @@ def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] |
                     chk.fail(where, str(exc))
                 except TypeError as exc:
                     chk.fail(where, f"invalid settings ({exc})")
-                specs.setdefault(spec.run_id, spec)
+                prev = specs.setdefault(spec.run_id, spec)
+                if prev != spec:  # e.g. a numerics or device axis: settings a run id does not name
+                    k = next(f.name for f in fields(spec) if getattr(prev, f.name) != getattr(spec, f.name))
+                    chk.fail(where, f"{k} {getattr(prev, k)} and {getattr(spec, k)} give one run id "
+                             f"({spec.run_id}): {k} is not part of a run id, so it cannot vary within a suite; set "
+                             "one value (in defaults, or with the command's flag)")
     return Suite(name=path.stem, path=path, description=str(raw.get("description", "")), profile=profile,
                  seeds=tuple(seeds), specs=tuple(resolve_sources(list(specs.values()))))
 

@@ -250,7 +250,13 @@ def run_population(specs: list[RunSpec], results_root: Path,
 
 
 def _write_failed(root: Path, spec: RunSpec, manifest: dict, exc: BaseException) -> None:
-    manifest.update(status="failed", error=f"{type(exc).__name__}: {exc}", finished=time.time())
+    """The run's manifest says ``failed`` with ``exc``, or ``interrupted`` when ``exc`` is an interruption
+    (Ctrl-C, or SIGTERM turned into one): no code failed, and the run resumes from its checkpoint."""
+    if isinstance(exc, KeyboardInterrupt):
+        how = str(exc) or "Ctrl-C"
+        manifest.update(status="interrupted", error=f"interrupted ({how}); rerun to resume", finished=time.time())
+    else:
+        manifest.update(status="failed", error=f"{type(exc).__name__}: {exc}", finished=time.time())
     try:
         write_manifest(root, spec.suite, spec.run_id, manifest)
     except StoreWriteError:

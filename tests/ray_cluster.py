@@ -143,3 +143,37 @@ def _node_main(address: str, cpus: int) -> None:
 
 if __name__ == "__main__":
     _node_main(sys.argv[1], int(sys.argv[2]))
+
+
+def listening_addresses(pids: set[int]) -> set[str]:
+    """The local IPv4/IPv6 addresses that processes ``pids`` (and their descendants) listen on (TCP)."""
+    inodes = set()
+    for pid in pids | _children(pids):
+        with contextlib.suppress(OSError):
+            for fd in Path(f"/proc/{pid}/fd").iterdir():
+                with contextlib.suppress(OSError):
+                    link = os.readlink(fd)
+                    if link.startswith("socket:["):
+                        inodes.add(link[8:-1])
+    out = set()
+    for table, width in (("/proc/net/tcp", 8), ("/proc/net/tcp6", 32)):
+        with contextlib.suppress(OSError):
+            for line in Path(table).read_text().splitlines()[1:]:
+                f = line.split()
+                if f[3] == "0A" and f[9] in inodes:  # LISTEN
+                    out.add(_address(f[1].split(":")[0], width))
+    return out
+
+
+def _address(hexaddr: str, width: int) -> str:
+    import ipaddress
+
+    raw = bytes.fromhex(hexaddr)
+    if width == 8:
+        return str(ipaddress.IPv4Address(raw[::-1]))
+    return str(ipaddress.IPv6Address(b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))))
+
+
+def cluster_pids(cluster, nodes) -> set[int]:
+    return {p.process.pid for node in [cluster.head_node, *nodes] for procs in node.all_processes.values()
+            for p in procs}

@@ -23,7 +23,9 @@ from ray_cluster import (  # noqa: E402
     _children,
     can_unshare,
     cli,
+    cluster_pids,
     foreign_node,
+    listening_addresses,
     loopback_cluster,
     node_of,
     raylet_pid,
@@ -79,8 +81,15 @@ def test_a_suite_trains_across_nodes_to_the_local_numbers_building_a_shared_cach
     shared = {"OCEAN_BENCH_CACHE": str(cache)}
     t0 = time.monotonic()
     with loopback_cluster([{"num_cpus": 1, "env_vars": shared}, {"num_cpus": 1, "env_vars": shared}]) as (c, nodes):
-        out = _run(suite, res, "--backend", "ray", "--address", c.address)
-        assert out.returncode == 0, out.stdout + out.stderr
+        proc = subprocess.Popen(cli("run", "suite", suite, "--results", str(res), "--threads", "1", "--backend", "ray",
+                                    "--address", c.address), env=ENV, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+        wait_for(lambda: len(list((res / "sched" / "_progress").glob("*.json"))) == 2, 300, "both runs to start",
+                 proc)
+        # every Ray process of the cluster and the driver's listen on loopback only
+        assert listening_addresses(cluster_pids(c, nodes) | {proc.pid}) <= {"127.0.0.1"}
+        output, _ = proc.communicate(timeout=600)
+        assert proc.returncode == 0, output
         mans = _manifests(res)
         ran_on = {[n.node_id for n in nodes].index(m["placement"]["node_id"]) for m in mans.values()}
     print(f"two-node suite: {time.monotonic() - t0:.0f} s")

@@ -3,6 +3,7 @@
 import math
 import textwrap
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -206,3 +207,23 @@ def test_a_baseline_of_the_portable_path_of_before_is_judged_statistically_and_s
     assert v.why == "their records differ from the baseline's: numerics portable -> portable-v2"
     (old,) = rg.compare(_cell_rows([10.0, 11.0, 12.0]), _recorded([10.0, 11.0, 12.0]))
     assert old.mode == "statistical" and old.why == "the baseline has no compute record"
+
+
+def test_a_baseline_that_is_a_folder_or_of_another_suite_says_so_and_missing_cells_are_not_judged(tmp_path):
+    suite, res = _store(tmp_path, {"mbpo": [10.0, 11.0, 12.0], "ocean": [20.0, 21.0, 22.0]})
+    args = ["regress", str(suite), "--results", str(res)]
+    folder = runner.invoke(app, [*args, "--baseline", str(tmp_path)])
+    assert folder.exit_code == 2 and f"baseline {tmp_path} is a folder; a baseline is one Parquet file" in _flat(folder)
+
+    ci = Path(__file__).resolve().parents[1] / "baselines" / "ci.parquet"  # the ci suite's, not this one's
+    other = runner.invoke(app, [*args, "--baseline", str(ci)])
+    assert other.exit_code == 2, other.output
+    assert (f"baseline {ci} has no cell of suite reg: its runs are of profile ci on halfcheetah-random-v2; pass "
+            "suite reg's own baseline") in _flat(other)
+
+    base = tmp_path / "reg.parquet"
+    assert runner.invoke(app, [*args, "--baseline", str(base), "--update-baseline"]).exit_code == 0
+    _, part = _store(tmp_path / "part", {"mbpo": [10.0, 11.0, 12.0]})  # the ocean cell not run
+    out = runner.invoke(app, ["regress", str(suite), "--results", str(part), "--baseline", str(base)])
+    assert "1 of 2 cells within tolerance (0 judged exactly, 1 by the statistical tolerance, 1 missing: not judged)" \
+        in _flat(out), out.output

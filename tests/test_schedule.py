@@ -135,17 +135,41 @@ def test_ray_backend_gives_the_same_results_as_local(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_killed_worker_fails_only_its_run(tmp_path):
-
+def test_a_killed_worker_interrupts_only_its_run(tmp_path):
+    """SIGKILL of a worker: no code failed, so its run is interrupted (resumable), with the reason."""
     suite = _suite(tmp_path, ["mbpo", "noise"])
     res = tmp_path / "res"
     first, second = load_suite(str(suite)).specs
     out, rc = _kill_worker_of(_cli("run", "suite", str(suite), "--results", str(res)),
                               res / "sched" / "_manifests" / f"{first.run_id}.json")
     assert rc == 1, out
-    assert "worker process died" in out
-    assert run_state(res, first).state == "failed" and "worker process died" in run_state(res, first).error
+    assert f"interrupted {first.run_id}: its worker process died" in out
+    assert "1 finished, 0 failed, 1 interrupted (their worker process or Ray node was lost" in out
+    state = run_state(res, first)
+    assert state.state == "interrupted" and "its worker process died (killed or out of memory)" in state.error
     assert run_state(res, second).state == "done"
+
+
+@pytest.mark.parametrize("sig, how", [(signal.SIGTERM, "signal 15"), (signal.SIGINT, "Ctrl-C")])
+def test_run_single_stopped_by_a_signal_is_interrupted(tmp_path, sig, how):
+    """``kill <pid>`` (SIGTERM) or Ctrl-C (SIGINT) of ``run single``: rc 130, one line, and the manifest says
+    interrupted (not failed, not running with a dead pid)."""
+    res = tmp_path / "res"
+    proc = subprocess.Popen([sys.executable, "-m", "ocean_bench.cli", "run", "single", "--profile", "test",
+                             "--results", str(res)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    manifests = res / "single" / "_manifests"
+    deadline = time.time() + 120
+    while time.time() < deadline and not any(manifests.glob("*.json")):
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.1)
+    (path,) = manifests.glob("*.json")
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, out + err
+    assert err.strip().splitlines() == [f"interrupted: {path.stem} keeps its last checkpoint; the same `run single` "
+                                        "resumes it"], err
+    man = json.loads(path.read_text())
+    assert man["status"] == "interrupted" and man["error"] == f"interrupted ({how}); rerun to resume"
 
 
 @pytest.mark.slow
@@ -383,3 +407,9 @@ def test_a_manifest_that_says_interrupted_is_interrupted_with_its_reason(tmp_pat
     assert run_state(res, spec).error == "its Ray node was lost (NodeDiedError); rerun to resume"
     st = runner.invoke(app, ["status", str(tmp_path / "sched.toml"), "--results", str(res)], env={"COLUMNS": "400"})
     assert st.exit_code == 0 and "1 interrupted" in st.output and "its Ray node was lost" in st.output
+
+
+def test_status_refuses_an_only_that_matches_nothing(tmp_path):
+    suite = _suite(tmp_path, ["mbpo"])
+    out = runner.invoke(app, ["status", str(suite), "--results", str(tmp_path / "res"), "--only", "seed=../../x"])
+    assert out.exit_code == 2 and "no run matches --only seed=../../x" in " ".join(out.output.split())

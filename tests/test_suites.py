@@ -436,3 +436,27 @@ def test_kept_rates_of_another_thread_count_or_a_damaged_file_are_not_used(tmp_p
     assert estimate.kept_rates("cpu", 1) is None
     estimate.keep_rates("cpu", 1, {**_fake_rates(100.0), "sac_steps_per_s": 0.0}, load=0.0)
     assert estimate.kept_rates("cpu", 1) is None
+
+
+def test_a_setting_outside_the_run_id_cannot_be_an_axis(tmp_path):
+    """Two numeric paths (or devices) of one config are one run id: not two runs, and not one silently."""
+    p = write(tmp_path, """
+        profile = "test"
+        seeds = 1
+        [[matrix]]
+        task = ["hopper-random-v2"]
+        algo = ["mopo"]
+        numerics = ["default", "portable"]
+    """)
+    with pytest.raises(OceanBenchError, match=r"matrix\[0\]: numerics default and portable give one run id "
+                                              r"\(hopper-random-mopo-mbpo-s0-\w+\): numerics is not part of a run id"):
+        load_suite(str(p))
+    same = write(tmp_path, """
+        profile = "test"
+        seeds = 1
+        [[matrix]]
+        task = ["hopper-random-v2"]
+        [[matrix]]
+        task = ["hopper-random-v2"]
+    """, name="same.toml")
+    assert len(load_suite(str(same)).specs) == 1  # the same run twice is one run

@@ -14,7 +14,14 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from ocean_bench.config import RunSpec
-from ocean_bench.schedule import execute_population, mark_failed, run_state, sigterm_as_interrupt, threads_of_runs
+from ocean_bench.schedule import (
+    execute_population,
+    mark_failed,
+    mark_interrupted,
+    run_state,
+    sigterm_as_interrupt,
+    threads_of_runs,
+)
 
 
 def threads_per_worker(workers: int) -> int:
@@ -53,8 +60,9 @@ def run_local(populations: list[list[RunSpec]], root: Path, workers: int = 1, th
     ``poll()`` about twice a second while populations are in flight (for live progress). ``threads``:
     torch threads per population (default: cores / workers), or a list of one per population
     (:func:`~ocean_bench.schedule.plan_threads`). A worker that dies (killed, out of memory)
-    fails only the runs of the population it was working on that it had started (the others are
-    retried); the pool is rebuilt for the rest. Workers start under their populations' numeric path
+    leaves "interrupted" the runs of the population it was working on that it had started (no code
+    failed: they resume on the next ``run suite``; the others are retried); the pool is rebuilt for the
+    rest. Workers start under their populations' numeric path
     (:func:`ocean_bench.numerics.environment`; one pool after another when populations differ in it)."""
     from ocean_bench.numerics import environment
 
@@ -109,18 +117,24 @@ def _run_pools(populations, root, workers, threads, on_event, poll) -> dict[str,
                 if broken and not in_flight:
                     break
         if broken:
-            # a run the dead worker was training is 'interrupted' (its pid is gone): fail it; one it had
-            # finished is done; the others are retried, at most once more each (a run that kills its
-            # worker before it writes a manifest cannot loop forever)
+            # a run the dead worker was training is 'interrupted' (its pid is gone; no code failed): it
+            # stays so, with the reason, and resumes on the next `run suite`; one it had finished is done;
+            # the others are retried, at most once more each (a run that kills its worker before it writes
+            # a manifest cannot loop forever: it fails)
             for spec in lost:
                 crashes[spec.run_id] = crashes.get(spec.run_id, 0) + 1
                 state = run_state(root, spec).state
                 if state in ("done", "failed"):  # finished, or raised, before the worker died
                     results[spec.run_id] = state
                     event(state, spec, run_state(root, spec).error)
-                elif state == "interrupted" or crashes[spec.run_id] >= 2:
-                    mark_failed(root, spec, "worker process died (killed or out of memory); rerun to resume")
+                elif state == "interrupted":
+                    mark_interrupted(root, spec, "its worker process died (killed or out of memory); rerun to "
+                                     "resume")
+                    results[spec.run_id] = "interrupted"
+                    event("interrupted", spec, "its worker process died")
+                elif crashes[spec.run_id] >= 2:
+                    mark_failed(root, spec, "its worker process died twice before the run started")
                     results[spec.run_id] = "failed"
-                    event("failed", spec, "worker process died")
+                    event("failed", spec, "its worker process died twice before the run started")
         todo = [rest for pop in todo if (rest := [s for s in pop if s.run_id not in results])]
     return results

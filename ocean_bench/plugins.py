@@ -24,6 +24,7 @@ import hashlib
 import importlib
 import importlib.metadata as md
 import inspect
+import re
 import sys
 import types
 import typing
@@ -56,6 +57,10 @@ class Plugin:
         return f"{self.dist} {self.version}"
 
 
+#: a plugin's name: what a run id and its file names hold (the grammar of a task id, without a version)
+NAME = re.compile(r"^\w+(?:-\w+)*$", re.ASCII)
+
+
 @cache
 def declared(kind: str) -> tuple[Plugin, ...]:
     """Every entry point of ``kind``'s group in this environment (nothing is imported)."""
@@ -81,6 +86,10 @@ def find(kind: str, name: str, builtins: tuple[str, ...]) -> Plugin | None:
         raise OceanBenchError(f"{kind} plugin {name!r} is declared by two distributions ("
                               + " and ".join(f"{p.identity}: {p.value}" for p in same)
                               + "); uninstall one")
+    if same and not NAME.match(name):  # it names files (a run id) and columns: no path, no spaces
+        raise OceanBenchError(f"{kind} plugin {name!r} of {same[0].identity} has a name ocean-bench cannot use: "
+                              "a plugin name is letters, digits and _ in words joined by - (as a task id); "
+                              f"rename its entry point in group {GROUPS[kind]}")
     return same[0] if same else None
 
 

@@ -381,3 +381,18 @@ def test_listing_without_plugins_says_so(tmp_path, monkeypatch):
     finally:
         monkeypatch.undo()
         reset_plugins()
+
+
+@pytest.mark.parametrize("name", ["../../evil", "has space", "dot.ted"])
+def test_a_plugin_name_that_is_no_task_id_word_is_refused_naming_its_distribution(tmp_path, monkeypatch, name):
+    eps = {"ocean_bench.rollouts": {name: "ocean_bench_examples.cautious:CautiousRollout"}}
+    use_plugins(monkeypatch, tmp_path / "site", {"evil-dist": eps})
+    try:
+        _one_line_error(runner.invoke(app, ["run", "single", "--rollout", name, "--profile", "test", "--results",
+                                            str(tmp_path / "res")], env={"COLUMNS": "400"}),
+                        [f"rollout plugin {name!r} of evil-dist 1.0 has a name ocean-bench cannot use",
+                         "rename its entry point in group ocean_bench.rollouts"])
+        assert not (tmp_path / "res").exists() or not list((tmp_path / "res").rglob("*.parquet"))
+    finally:
+        monkeypatch.undo()
+        reset_plugins()

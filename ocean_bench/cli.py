@@ -497,7 +497,7 @@ def _run_with_progress(pops, results: Path, backend: str, workers: int, address:
             bar.remove_task(run_bars.pop(spec.run_id))
         counts[kind] += 1
         bar.advance(overall)
-        msg = f"{kind:<6} {spec.run_id}" + (f": {err}" if err else "")
+        msg = f"{kind:<6} {spec.run_id}" + (f": {err}" if err else "") + _resumed(results, spec, kind)
         n = sum(counts.values())
         if tty:
             bar.console.print(escape(f"[{n}/{len(todo)}] {msg}"), highlight=False)
@@ -531,6 +531,20 @@ def _run_with_progress(pops, results: Path, backend: str, workers: int, address:
             print(f"interrupted: {counts['done']} runs finished and kept; `run suite` again resumes the rest "
                   "from their checkpoints", file=sys.stderr, flush=True)
             raise typer.Exit(130) from None
+
+
+def _resumed(results: Path, spec, kind: str) -> str:
+    """" (resumed from step N)" for a run that finished after a resume (its worker said so when it
+    resumed, where its output reaches this console: not from a Ray node)."""
+    from ocean_bench.store import DamagedRun, read_manifest
+
+    if kind != "done":
+        return ""
+    try:
+        step = (read_manifest(results, spec.suite, spec.run_id) or {}).get("resumed_from_step")
+    except DamagedRun:
+        return ""
+    return f" (resumed from step {step})" if isinstance(step, int) and step > 0 else ""
 
 
 def _print_matrix(s, specs, pops: list[list], gpus_per_run: float | None = None) -> None:

@@ -310,6 +310,9 @@ def _checkpoint_groups(specs: list[RunSpec], paths: list[Path]) -> list[tuple[li
                           + (f"resume from step {step}" if step is not None else "start from step 0")
                           for step, g in sorted(groups.items(), key=lambda kv: -1 if kv[0] is None else kv[0])),
               file=sys.stderr)
+    for step, group in groups.items():
+        for spec, _, _ in group if step is not None else ():
+            print(f"resumed {spec.run_id} from step {step}", flush=True)
     order = sorted(groups, key=lambda step: -1 if step is None else step, reverse=True)
     return [([s for s, _, _ in groups[k]], [p for _, p, _ in groups[k]],
              None if k is None else [st for _, _, st in groups[k]]) for k in order]

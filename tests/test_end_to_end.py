@@ -1,5 +1,7 @@
 """End-to-end: a tiny MOPO run from spec to Parquet; determinism; the CLI's errors."""
 
+import contextlib
+import io
 import math
 
 import pandas as pd
@@ -133,7 +135,10 @@ def assert_resumes_identically(spec: RunSpec, tmp_path, kill_at: int = 250, resu
         run(spec, tmp_path / "cut", stop)
     assert read_manifest(tmp_path / "cut", spec.suite, spec.run_id)["status"] == "failed"
     assert (tmp_path / "cut" / spec.suite / "_checkpoints" / f"{spec.run_id}.pt").exists()
-    resumed = run(spec, tmp_path / "cut")
+    said = io.StringIO()
+    with contextlib.redirect_stdout(said):
+        resumed = run(spec, tmp_path / "cut")
+    assert f"resumed {spec.run_id} from step {resumed_from}\n" in said.getvalue()  # a resume says so
     assert read_manifest(tmp_path / "cut", spec.suite, spec.run_id)["resumed_from_step"] == resumed_from
     cols = [c for c in full.columns if c != "wall_time_s"]
     pd.testing.assert_frame_equal(full[cols], resumed[cols])

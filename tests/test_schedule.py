@@ -96,6 +96,8 @@ def test_sigkill_midway_then_rerun_resumes_without_repeating(tmp_path):
                          text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "1 already done, 1 to run" in out.stdout
+    assert f"resumed {second.run_id} from step 500" in out.stdout  # the worker says so when it resumes
+    assert f"done   {second.run_id} (resumed from step 500)" in out.stdout
     assert first_file.stat().st_mtime_ns == mtime  # not repeated
     man = read_manifest(res, "sched", second.run_id)
     assert man["status"] == "done" and man["resumed_from_step"] == 500

@@ -225,11 +225,18 @@ def resolve_plugin(cfg, kind: str, name: str) -> None:
 
 
 def check_like(plugin: plugins.Plugin) -> None:
-    """One-line error unless agent plugin ``plugin``'s class names in ``like`` a built-in model-based algo."""
-    if (like := getattr(plugins.load(plugin), "like", None)) not in MODEL_BASED:
+    """One-line error unless agent plugin ``plugin``'s class names in ``like`` a built-in model-based algo
+    and in ``penalty_estimator`` a built-in estimator (a plugin cannot add one)."""
+    from ocean_bench.dynamics.uncertainty import ESTIMATORS
+
+    cls = plugins.load(plugin)
+    if (like := getattr(cls, "like", None)) not in MODEL_BASED:
         raise OceanBenchError(f"agent plugin {plugin.name!r} ({plugin.identity}): its class attribute `like` must "
                               f"name the built-in algorithm whose loop and settings it takes "
                               f"({', '.join(MODEL_BASED)}), got {like!r}")
+    if (est := getattr(cls, "penalty_estimator", None)) not in ESTIMATORS:
+        raise OceanBenchError(f"agent plugin {plugin.name!r} ({plugin.identity}): penalty_estimator {est!r} is none "
+                              f"of {', '.join(ESTIMATORS)} (a plugin cannot add an uncertainty estimator)")
 
 
 def refuse_params(cfg, kind: str, name: str) -> None:

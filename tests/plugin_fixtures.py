@@ -56,6 +56,12 @@ class NotAStrategy:
 from ocean_bench.agents.mopo import MOPO
 
 
+class OwnEstimatorMOPO(MOPO):
+    """an agent plugin whose penalty names an estimator ocean-bench does not have."""
+    like = "mopo"
+    penalty_estimator = "my_estimator"
+
+
 class NoLikeMOPO(MOPO):
     """an agent plugin that does not say whose loop and settings it takes."""
 

@@ -368,6 +368,7 @@ def test_a_suite_with_plugins_runs_reports_and_goes_on_past_a_failing_plugin(tmp
         text = (out_dir / "plug" / "report.md").read_text()
         for method in ("MOPO+fx_cautious", "FX_STD"):
             assert method in text, text
+        assert "and a plugin's parameters other than its defaults beside its name" in text  # named as what they are
     finally:
         monkeypatch.undo()
         reset_plugins()
@@ -393,6 +394,19 @@ def test_a_plugin_name_that_is_no_task_id_word_is_refused_naming_its_distributio
                         [f"rollout plugin {name!r} of evil-dist 1.0 has a name ocean-bench cannot use",
                          "rename its entry point in group ocean_bench.rollouts"])
         assert not (tmp_path / "res").exists() or not list((tmp_path / "res").rglob("*.parquet"))
+    finally:
+        monkeypatch.undo()
+        reset_plugins()
+
+
+def test_an_agent_plugin_with_an_estimator_of_its_own_is_refused_in_one_line(tmp_path, monkeypatch):
+    use_plugins(monkeypatch, tmp_path / "site", {"own-dist": {"ocean_bench.agents": {
+        "own_est": "brokenplug:OwnEstimatorMOPO"}}})
+    try:
+        _one_line_error(runner.invoke(app, ["run", "single", "--algo", "own_est", "--profile", "test", "--results",
+                                            str(tmp_path / "res")], env={"COLUMNS": "400"}),
+                        ["agent plugin 'own_est' (own-dist 1.0): penalty_estimator 'my_estimator' is none of "
+                         "max_aleatoric, max_pairwise_diff, ensemble_std", "cannot add an uncertainty estimator"])
     finally:
         monkeypatch.undo()
         reset_plugins()

@@ -348,8 +348,13 @@ def _other_table(res: SuiteResults, keys: list[CellKey], alone: bool) -> Table:
     _bold_rows(rows)
     show_paper = any(c.paper is not None for r in rows for c in r.cells)
     title = "Results by cell" if alone else "Other cells"
-    caption = (f"Normalized score per task and method (OCEAN parameters other than the paper's "
-               f"defaults are named); {RULES['final']}; (·) = std over seeds (ddof 0). Bold: the best cell per "
+    from ocean_bench.config import ALGOS, ROLLOUTS
+
+    plugins = any(m[0].split(" ")[0] not in ALGOS or m[1].split(" ")[0] not in (*ROLLOUTS, "none")
+                  for m in methods)
+    caption = ("Normalized score per task and method (OCEAN parameters other than the paper's defaults are "
+               + ("named, and a plugin's parameters other than its defaults beside its name" if plugins else "named")
+               + f"); {RULES['final']}; (·) = std over seeds (ddof 0). Bold: the best cell per "
                f"row. " + ("Paper numbers: Table 1/2 cells with the same algorithm, rollout and task (CQL, "
                            "TD3+BC, IQL: the numbers Table 1 quotes from OfflineRL-Kit). "
                            if show_paper else "The paper reports none of these cells. ")

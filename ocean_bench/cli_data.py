@@ -153,7 +153,7 @@ def minari_facts(dataset_id: str) -> tuple[dict, list[str]]:
     """What ``data list`` and ``data info`` show of a local Minari dataset ({id, env, steps, episodes,
     ref, eval_env}, each a string) and its problems (warnings, one line each). Never raises."""
     from ocean_bench.data.minari import check_layout, env_spec_problem, minari_data_dir, read_metadata
-    from ocean_bench.data.tasks import get_task, recorded_env_spec, score_reference
+    from ocean_bench.data.tasks import get_task, maze_task_of, recorded_env_spec, score_reference
     from ocean_bench.envs import eval_env_spec
 
     facts = {"id": dataset_id, "env": "-", "steps": "-", "episodes": "-", "ref": "-", "eval_env": "-"}
@@ -172,14 +172,17 @@ def minari_facts(dataset_id: str) -> tuple[dict, list[str]]:
         problems.append(str(exc))
     if (problem := env_spec_problem(meta)) is not None:
         problems.append(f"Minari dataset {dataset_id}: {problem}; a run on it is refused")
+    task = maze_task_of(dataset_id) or dataset_id  # a maze's dataset is read as its task's
     try:
-        get_task(dataset_id)
-        env = eval_env_spec(dataset_id, "minari", spec)
+        get_task(task)
+        env = eval_env_spec(task, "minari", spec)
         facts["eval_env"] = f"{env.env_id} ({env.model_file})"
         if spec is None and problem is None:
             problems.append(f"Minari dataset {dataset_id}: metadata.json records no env_spec; runs evaluate on "
                             f"{env.env_id}")
-        check_layout(dataset_id)  # the data file, empty episodes, wrong action sizes: not only the metadata
+        check_layout(task)  # the data file, empty episodes, wrong action sizes: not only the metadata
+        if task != dataset_id:
+            facts["eval_env"] += f"; runs name it as task {task} (--source minari)"
     except OceanBenchError as exc:
         problems.append(f"{exc}; a run on it is refused")
     return facts, problems
@@ -187,6 +190,7 @@ def minari_facts(dataset_id: str) -> tuple[dict, list[str]]:
 
 def _minari_table(problems: list[str]) -> None:
     """The Minari datasets present under the Minari root (every id, D4RL-named or not)."""
+    from ocean_bench.data.d4rl import one_line
     from ocean_bench.data.minari import local_minari_ids, minari_root
 
     ids = local_minari_ids()
@@ -196,7 +200,11 @@ def _minari_table(problems: list[str]) -> None:
         table.add_column(col, no_wrap=col in ("id", "env", "ref"),
                          justify="right" if col in ("steps", "episodes") else "left")
     for did in ids:
-        facts, probs = minari_facts(did)
+        try:
+            facts, probs = minari_facts(did)
+        except Exception as exc:  # a listing never dies of one dataset: its row says it cannot be read
+            facts = {"id": did, "env": "-", "steps": "-", "episodes": "-", "ref": "-", "eval_env": "unreadable"}
+            probs = [f"Minari dataset {did}: cannot be read ({type(exc).__name__}: {one_line(exc)})"]
         problems.extend(probs)
         table.add_row(*(escape(facts[k]) for k in ("id", "env", "steps", "episodes", "ref", "eval_env")))
     if not ids:

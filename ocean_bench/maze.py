@@ -369,6 +369,8 @@ def gr_map_problem(spec: dict | None) -> str | None:
         return f"its env is {spec['id']}, not PointMaze_UMaze-v* (another maze?)"
     maze_map = spec["kwargs"].get("maze_map")
     if maze_map is not None:
+        if not isinstance(maze_map, list) or not all(isinstance(row, list) for row in maze_map):
+            return f"its maze_map {str(maze_map)[:60]} is not a list of rows (of 1 for a wall, 0 for free)"
         walls = [[1 if v == 1 or v == "1" else 0 for v in row] for row in maze_map]
         if walls != GR_U_MAZE:
             return f"its maze_map {maze_map} is not the U-maze {GR_U_MAZE}"

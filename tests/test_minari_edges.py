@@ -122,3 +122,48 @@ def test_a_done_run_whose_local_dataset_was_replaced_is_flagged(tmp_path, empty_
         text = " ".join(out.output.split())
         assert out.exit_code == 0 and f"trained on data of fingerprint {old}" in text, out.output
         assert f"the dataset there now has {new}" in text
+
+
+def _write_maze(root, monkeypatch, **meta_changes):
+    import json
+
+    from test_maze import write_minari_maze
+
+    from ocean_bench import maze
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    write_minari_maze(root, maze.generate(500, seed=3), maze_map=meta_changes.pop("maze_map", None))
+    path = root / "D4RL" / "pointmaze" / "umaze-v2" / "data" / "metadata.json"
+    path.write_text(json.dumps({**json.loads(path.read_text()), **meta_changes}))
+
+
+@pytest.mark.parametrize("change, needle", [
+    ({"maze_map": 5}, "its maze_map 5 is not a list of rows"),
+    ({"maze_map": [1, 1, 1, 1, 1]}, "its maze_map [1, 1, 1, 1, 1] is not a list of rows"),
+    ({"total_episodes": -3}, "total_episodes is -3; it must be a whole number >= 1"),
+])
+def test_bad_minari_metadata_is_one_line_and_one_row_of_the_listing(tmp_path, monkeypatch, change, needle):
+    _write_maze(tmp_path / "minari", monkeypatch, **change)
+    for args in (["data", "info", "maze2d-umaze-v1", "--source", "minari"],
+                 ["run", "single", "--task", "maze2d-umaze-v1", "--source", "minari", "--profile", "test",
+                  "--results", str(tmp_path / "res")]):
+        out = runner.invoke(app, args, env={"COLUMNS": "400"})
+        assert out.exit_code == 2 and "Traceback" not in out.output, out.output
+        lines = [ln for ln in out.output.splitlines() if ln.strip()]
+        assert len(lines) == 1 and needle in lines[0], out.output
+    listing = runner.invoke(app, ["data", "list"], env={"COLUMNS": "400"})
+    assert listing.exit_code == 0, listing.output
+    assert "D4RL/pointmaze/umaze-v2" in listing.output and needle in " ".join(listing.output.split())
+
+
+def test_a_mazes_minari_dataset_is_named_by_its_task_and_an_empty_folder_says_what_it_lacks(tmp_path, monkeypatch):
+    _write_maze(tmp_path / "minari", monkeypatch)
+    listing = runner.invoke(app, ["data", "list"], env={"COLUMNS": "400"})
+    assert "runs name it as task maze2d-umaze-v1 (--source minari)" in listing.output, listing.output
+    assert "is not supported" not in listing.output  # the run trains: the listing does not say it is refused
+    info = runner.invoke(app, ["data", "info", "D4RL/pointmaze/umaze-v2"], env={"COLUMNS": "400"})
+    assert info.exit_code == 2 and "is the data of task maze2d-umaze-v1: name the task" in info.output
+    empty = tmp_path / "minari" / "someone" / "thing-v0" / "data"
+    empty.mkdir(parents=True)
+    out = runner.invoke(app, ["data", "info", "someone/thing-v0"], env={"COLUMNS": "400"})
+    assert out.exit_code == 2 and f"{empty} holds no metadata.json" in " ".join(out.output.split()), out.output

@@ -103,6 +103,12 @@ def all_task_names() -> list[str]:
     return [f"{env}-{kind}-v2" for env in ENVS for kind in DATASET_KINDS] + list(MAZE_TASKS)
 
 
+def maze_task_of(dataset_id: str) -> str | None:
+    """The maze task whose Minari dataset is ``dataset_id`` (``D4RL/pointmaze/umaze-v2`` ->
+    ``maze2d-umaze-v1``), or None."""
+    return next((task for task, did in MAZE_MINARI.items() if did == dataset_id), None)
+
+
 def is_maze(name: str) -> bool:
     """Whether ``name`` is one of the maze2d tasks (:data:`MAZE_TASKS`)."""
     return name in MAZE_TASKS
@@ -166,6 +172,10 @@ def read_minari_metadata(data_dir: Path) -> dict:
         raise OceanBenchError(f"{path}: unreadable JSON ({' '.join(str(exc).split())})") from None
     if not isinstance(meta, dict):
         raise OceanBenchError(f"{path}: is not a JSON object")
+    for key in ("total_episodes", "total_steps"):  # counts a reader sizes arrays by
+        value = meta.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise OceanBenchError(f"{path}: {key} is {value!r}; it must be a whole number >= 1")
     return meta
 
 
@@ -202,6 +212,9 @@ def _minari_task(dataset_id: str) -> TaskInfo:
         if spec is not None:
             gym_name = re.sub(r"-v\d+$", "", spec["id"]).rsplit("/", 1)[-1].split(":")[-1]
             env = GYM_NAMES.get(gym_name)
+            if env is None and (task := maze_task_of(dataset_id)) is not None:
+                raise OceanBenchError(f"Minari dataset {dataset_id} is the data of task {task}: name the task, as "
+                                      f"--task {task} --source minari (or task = \"{task}\", source = \"minari\")")
             if env is None:
                 raise OceanBenchError(f"Minari dataset {dataset_id}: env {spec['id']} is not supported; supported "
                                       f"envs: {_supported()}")
@@ -215,6 +228,9 @@ def _minari_task(dataset_id: str) -> TaskInfo:
                               f"names no env; supported envs: {_supported()}")
     if dataset_id in MINARI_PUBLISHED:
         return _task_info(dataset_id, parts[1], kind)
+    if data_dir.is_dir():  # the folder is there: say what it lacks
+        raise OceanBenchError(f"Minari dataset {dataset_id}: {data_dir} holds no metadata.json (every Minari dataset "
+                              "has data/metadata.json and data/main_data.hdf5)")
     if len(parts) == 3 and parts[0] == "mujoco" and parts[1] not in ENVS:
         raise OceanBenchError(f"Minari dataset {dataset_id}: env {parts[1]} is not supported; supported envs: "
                               f"{_supported()}")

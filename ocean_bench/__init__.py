@@ -16,12 +16,20 @@ class OceanBenchError(Exception):
 
 
 def inside(folder: Path, *parts: str) -> Path:
-    """``folder / parts...``, checked to lie under ``folder`` once both are resolved: a name built
-    from an id (``mujoco/../../x-v0``) or a suite that climbs out raises :class:`OceanBenchError`."""
+    """``folder / parts...``, checked to lie under ``folder``: a name built from an id
+    (``mujoco/../../x-v0``) or a suite that climbs out, or an absolute one, raises
+    :class:`OceanBenchError`. The rule for links: a folder on the way may be a link the user made (a
+    store or cache moved to another disk, its ``_manifests`` on another): it is followed; the last part,
+    the file or folder the id names, may not be a link that points outside the folder it is in."""
     folder = Path(folder)
-    path = folder.joinpath(*parts)
-    if not path.resolve().is_relative_to(folder.resolve()) or path.resolve() == folder.resolve():
-        raise OceanBenchError(f"{path}: a path built from {'/'.join(parts)!r} must lie inside {folder}")
+    rel = os.path.normpath(os.path.join(*parts)) if parts else "."
+    if os.path.isabs(rel) or rel == "." or rel == os.pardir or rel.startswith(os.pardir + os.sep):
+        raise OceanBenchError(f"{folder.joinpath(*parts)}: a path built from {'/'.join(parts)!r} must lie inside "
+                              f"{folder}")
+    path = folder / rel
+    if path.is_symlink() and not path.resolve().is_relative_to(path.parent.resolve()):
+        raise OceanBenchError(f"{path}: a link to {path.resolve()}, outside {path.parent}; a store's and a cache's "
+                              "files are not links out of their folders (the folders may be)")
     return path
 
 

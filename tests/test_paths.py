@@ -71,9 +71,18 @@ def test_inside_refuses_a_path_that_leaves_its_folder(tmp_path):
     for parts in (("..", "x"), ("a/../../x",), ("/etc/passwd",), (".",)):
         with pytest.raises(OceanBenchError, match="must lie inside"):
             inside(tmp_path, *parts)
-    (tmp_path / "link").symlink_to(tmp_path.parent)
-    with pytest.raises(OceanBenchError, match="must lie inside"):
-        inside(tmp_path, "link", "x")
+    # the rule for links: a folder on the way that is a link is followed; the file an id names may not be a
+    # link out of its folder
+    elsewhere = tmp_path.parent / f"{tmp_path.name}-elsewhere"
+    elsewhere.mkdir()
+    (tmp_path / "link").symlink_to(elsewhere)
+    assert inside(tmp_path, "link", "x") == tmp_path / "link" / "x"
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "out.json").symlink_to(elsewhere / "target.json")
+    with pytest.raises(OceanBenchError, match=r"a link to .*target.json, outside .*a; a store's and a cache's files"):
+        inside(tmp_path, "a", "out.json")
+    (tmp_path / "a" / "in.json").symlink_to(tmp_path / "a" / "real.json")  # a link within its folder is fine
+    assert inside(tmp_path, "a", "in.json") == tmp_path / "a" / "in.json"
 
 
 def test_the_store_and_the_caches_build_their_files_inside_their_folders(tmp_path):
@@ -165,3 +174,39 @@ def test_data_list_flags_a_local_dataset_whose_data_are_unusable(tmp_path, monke
     out = " ".join(res.output.split())
     assert res.exit_code == 0 and did in out, res.output
     assert needle in out and "a run on it is refused" in out, res.output
+
+
+def test_a_store_whose_folders_are_links_is_read_and_a_file_linked_out_is_one_line(tmp_path):
+    """``results/reg`` a link to a copy on another disk, and its ``_manifests`` a link too: status and regress
+    read it (report builds its paths the same way); a manifest that is a link out of its folder is that run's
+    one-line problem."""
+    import shutil
+
+    from test_regress import _store
+
+    from ocean_bench.store import write_manifest
+    from ocean_bench.suites import load_suite
+
+    suite, res = _store(tmp_path / "made", {"mbpo": [10.0, 11.0, 12.0], "ocean": [20.0, 21.0, 22.0]})
+    specs = load_suite(str(suite)).specs
+    for sp in specs:
+        write_manifest(res, sp.suite, sp.run_id, {"run_id": sp.run_id, "status": "done"})
+    disk = tmp_path / "other-disk"
+    shutil.move(str(res / "reg"), disk / "reg")
+    shutil.move(str(disk / "reg" / "_manifests"), disk / "manifests")
+    (disk / "reg" / "_manifests").symlink_to(disk / "manifests")
+    (res / "reg").symlink_to(disk / "reg")
+    env = {"COLUMNS": "400"}
+    st = runner.invoke(app, ["status", str(suite), "--results", str(res)], env=env)
+    assert st.exit_code == 0 and "6 done, 0 running" in st.output, st.output
+    base = tmp_path / "reg.parquet"
+    up = runner.invoke(app, ["regress", str(suite), "--results", str(res), "--baseline", str(base), "--update-baseline"])
+    assert up.exit_code == 0, up.output
+
+    victim = disk / "manifests" / f"{specs[0].run_id}.json"
+    victim.unlink()
+    victim.symlink_to(tmp_path / "outside.json")
+    st = runner.invoke(app, ["status", str(suite), "--results", str(res)], env=env)
+    assert st.exit_code == 0 and "Traceback" not in st.output, st.output
+    assert "5 done, 0 running, 0 interrupted, 0 failed, 1 damaged" in st.output
+    assert "outside.json, outside" in " ".join(st.output.split())

@@ -73,10 +73,10 @@ def run_state(root: Path, spec: RunSpec) -> RunState:
     raised (the error's last line is kept); damaged: a file of it cannot be read, or says done without the
     other (the reason is kept; ``run suite`` moves the files aside and trains it again); missing: never
     started."""
-    parquet = run_path(root, spec.suite, spec.run_id)
     try:
+        parquet = run_path(root, spec.suite, spec.run_id)
         man = read_manifest(root, spec.suite, spec.run_id)
-    except DamagedRun as exc:
+    except OceanBenchError as exc:  # unreadable, or a file that is a link out of the store (:func:`inside`)
         return RunState(spec.run_id, "damaged", str(exc))
     if man is None:
         if parquet.exists():

@@ -638,6 +638,8 @@ def status(
     seeds: str = typer.Option(None),
     only: list[str] = typer.Option(None),
     results: Path = typer.Option(Path("results")),
+    show_errors: bool = typer.Option(False, "--errors", help="After the table, each run that failed, was interrupted "
+                                "or is damaged: its error, and for a failure the last frames of its traceback."),
 ) -> None:
     """Per cell of the suite: how many seeds are done / running / interrupted / failed / damaged / missing."""
     from rich.table import Table
@@ -680,6 +682,27 @@ def status(
         if mixed := distinct(recs):
             _warn(f"cell {' '.join(k for k in key if k)}: its done runs ran under different records "
                   f"({describe_mixed(mixed)}); a run id's numbers are bit-identical only under one record")
+    if show_errors:
+        _print_errors(results, specs, [r for states in cells.values() for r in states])
+
+
+def _print_errors(results: Path, specs: list, states: list) -> None:
+    """``status --errors``: per run that failed, was interrupted or is damaged, its error line and, for a
+    failure, the traceback its manifest kept."""
+    from ocean_bench.store import DamagedRun, read_manifest
+
+    by_id = {sp.run_id: sp for sp in specs}
+    bad = [r for r in states if r.state in ("failed", "interrupted", "damaged")]
+    if not bad:
+        console.print("no run failed, was interrupted or is damaged")
+    for r in bad:
+        console.print(escape(f"\n{r.state} {r.run_id}: {r.error or ''}"), highlight=False, soft_wrap=True)
+        try:
+            tb = (read_manifest(results, by_id[r.run_id].suite, r.run_id) or {}).get("traceback")
+        except (DamagedRun, OceanBenchError):
+            tb = None
+        if isinstance(tb, str) and tb.strip():
+            console.print(escape(tb.rstrip()), highlight=False, soft_wrap=True)
 
 
 @app.command("regress")

@@ -19,6 +19,7 @@ import socket
 import subprocess
 import sys
 import time
+import traceback
 from collections.abc import Callable
 from pathlib import Path
 
@@ -249,14 +250,19 @@ def run_population(specs: list[RunSpec], results_root: Path,
     return results
 
 
+#: the frames of a failure's traceback a manifest keeps (the innermost)
+TRACEBACK_FRAMES = 8
+
+
 def _write_failed(root: Path, spec: RunSpec, manifest: dict, exc: BaseException) -> None:
     """The run's manifest says ``failed`` with ``exc``, or ``interrupted`` when ``exc`` is an interruption
     (Ctrl-C, or SIGTERM turned into one): no code failed, and the run resumes from its checkpoint."""
     if isinstance(exc, KeyboardInterrupt):
         how = str(exc) or "Ctrl-C"
         manifest.update(status="interrupted", error=f"interrupted ({how}); rerun to resume", finished=time.time())
-    else:
-        manifest.update(status="failed", error=f"{type(exc).__name__}: {exc}", finished=time.time())
+    else:  # the last frames too (file:line), for a bug in a plugin or in ocean-bench: `status --errors`
+        manifest.update(status="failed", error=f"{type(exc).__name__}: {exc}", finished=time.time(),
+                        traceback="".join(traceback.format_exception(exc, limit=-TRACEBACK_FRAMES)))
     try:
         write_manifest(root, spec.suite, spec.run_id, manifest)
     except StoreWriteError:

@@ -410,3 +410,28 @@ def test_an_agent_plugin_with_an_estimator_of_its_own_is_refused_in_one_line(tmp
     finally:
         monkeypatch.undo()
         reset_plugins()
+
+
+def test_a_failed_run_keeps_its_traceback_and_status_errors_prints_it(tmp_path, monkeypatch):
+    """A plugin that raises: the manifest keeps the error line and the last frames (file:line of the plugin's
+    raise); ``status`` shows the line, ``status --errors`` the frames."""
+    use_plugins(monkeypatch, tmp_path / "site", {"fixture-plugins": {
+        "ocean_bench.rollouts": {"fx_raising": "brokenplug:RaisingRollout"}}})
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path / "site"), str(EXAMPLES),
+                                                      os.environ.get("PYTHONPATH", "")]))
+    try:
+        suite = _suite(tmp_path, '[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\nrollout = "fx_raising"\n')
+        res = tmp_path / "res"
+        out = runner.invoke(app, ["run", "suite", str(suite), "--results", str(res), "--threads", "1"])
+        assert out.exit_code == 1 and "0 finished, 1 failed" in out.output, out.output
+        env = {"COLUMNS": "400"}
+        plain = runner.invoke(app, ["status", str(suite), "--results", str(res)], env=env)
+        assert "RuntimeError: the strategy broke" in plain.output and "Traceback" not in plain.output
+        full = runner.invoke(app, ["status", str(suite), "--results", str(res), "--errors"], env=env)
+        assert full.exit_code == 0, full.output
+        assert "failed hopper-random-mopo-fx_raising-s0" in full.output
+        assert "Traceback (most recent call last)" in full.output
+        assert "brokenplug.py\", line" in full.output and 'raise RuntimeError("the strategy broke")' in full.output
+    finally:
+        monkeypatch.undo()
+        reset_plugins()

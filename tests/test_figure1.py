@@ -123,9 +123,57 @@ def test_a_damaged_rollouts_file_is_flagged_and_left_out(tmp_path):
         read_rollouts(rollouts_path(tmp_path / "results", "fig1", ids[1]))
     warned = []
     write_report(tmp_path / "results", "fig1", tmp_path / "reports", profile="test", warn=warned.append)
-    assert any(ids[1] in w and "Figure 1 leaves it out" in w for w in warned)
+    assert any(f"Figure 1 leaves out seed 1 ({ids[1]}): rollouts file" in w and "unreadable" in w for w in warned)
     table = (tmp_path / "reports" / "fig1" / "tables" / "fig1.md").read_text()
-    assert "2 seeds" in table and ids[1] not in table.split("rollouts of H")[0]
+    seeds, left_out = table.split("rollouts of H")[0].split("left out of every number")
+    assert "2 seeds" in seeds and ids[1] not in seeds and "seed 1 (rollouts file" in left_out
+
+
+@pytest.mark.parametrize("damage", ["missing", "nan"])
+def test_a_missing_or_non_finite_rollouts_file_is_named_and_left_out_of_every_number(tmp_path, damage):
+    """Before: a missing seed's file made the figure say "2 seeds" without naming it; a file of NaNs counted as
+    100% in walls / off the map, and moved the dataset row."""
+    import pandas as pd
+
+    ids = _store(tmp_path / "results")
+    whole = write_report(tmp_path / "results", "fig1", tmp_path / "whole", profile="test")
+    assert whole
+    path = rollouts_path(tmp_path / "results", "fig1", ids[2])
+    if damage == "missing":
+        path.unlink()
+    else:
+        df = pd.read_parquet(path)
+        df[["obs_0", "obs_1"]] = float("nan")
+        write_rollouts(tmp_path / "results", "fig1", ids[2], df)
+    warned = []
+    write_report(tmp_path / "results", "fig1", tmp_path / "cut", profile="test", warn=warned.append)
+    why = "is missing" if damage == "missing" else "rows with non-finite positions"
+    assert any(f"Figure 1 leaves out seed 2 ({ids[2]})" in w and why in w for w in warned), warned
+    cut = (tmp_path / "cut" / "fig1" / "tables" / "fig1.md").read_text()
+    assert "2 seeds" in cut and f"left out of every number: seed 2 (its rollouts file {path}" in cut
+    # every number, the dataset row included, is the other two seeds' alone
+    _store(tmp_path / "two", seeds=(0, 1))
+    assert write_report(tmp_path / "two", "fig1", tmp_path / "ref", profile="test")
+    rows = [ln for ln in cut.splitlines() if ln.startswith("| ")]
+    ref_rows = [ln for ln in (tmp_path / "ref" / "fig1" / "tables" / "fig1.md").read_text().splitlines()
+                if ln.startswith("| ")]
+    assert len(rows) == 5 and rows == ref_rows
+
+
+def test_with_every_rollouts_file_gone_the_report_says_why_figure1_is_missing(tmp_path):
+    ids = _store(tmp_path / "results")
+    for rid in ids:
+        rollouts_path(tmp_path / "results", "fig1", rid).unlink()
+    from ocean_bench.store import write_manifest
+
+    for rid in ids:  # their configs asked for Figure 1's rollouts
+        write_manifest(tmp_path / "results", "fig1", rid, {"run_id": rid, "status": "done",
+                                                            "config": {"rollout": {"figure_horizon": 20}}})
+    warned = []
+    write_report(tmp_path / "results", "fig1", tmp_path / "reports", profile="test", warn=warned.append)
+    report = (tmp_path / "reports" / "fig1" / "report.md").read_text()
+    assert "Figure 1 is not drawn: none of the maze runs has a usable rollouts file" in report
+    assert all(rid in report for rid in ids)
 
 
 def test_a_suite_without_maze_runs_has_no_figure1(tmp_path):

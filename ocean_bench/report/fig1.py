@@ -54,22 +54,48 @@ def metrics(xy: np.ndarray) -> dict[str, float]:
     return out
 
 
-def _rollouts(res: SuiteResults, runs: pd.DataFrame, warn) -> dict[str, pd.DataFrame]:
-    """run_id -> its rollouts, for the runs that have a readable file; a damaged one is named in the
-    report's notes (and ``warn``) and left out."""
-    out = {}
-    for rid in runs["run_id"]:
-        path = rollouts_path(res.root, res.suite, rid)
+def _rollouts(res: SuiteResults, runs: pd.DataFrame, warn) -> tuple[dict[str, pd.DataFrame], list[str]]:
+    """(run_id -> its rollouts, for the runs with a readable file of finite positions; a line per run left
+    out). A run whose config asks for Figure 1's rollouts (``rollout.figure_horizon``) and has no file, a
+    file that does not read, and one with non-finite positions are each named in the report's notes (and
+    ``warn``) and left out of every number."""
+    from ocean_bench.store import read_manifest
+
+    out, left_out = {}, []
+
+    def leave_out(rid: str, why: str) -> None:
+        seed = int(runs.set_index("run_id").loc[rid, "seed"])
+        left_out.append(f"seed {seed} ({why})")
+        line = f"Figure 1 leaves out seed {seed} ({rid}): {why}"
+        res.notes.append(line)
+        if warn is not None:
+            warn(line)
+
+    paths = {rid: rollouts_path(res.root, res.suite, rid) for rid in runs["run_id"]}
+    some = any(p.exists() for p in paths.values())
+    for rid, path in paths.items():
         if not path.exists():
+            try:
+                config = (read_manifest(res.root, res.suite, rid) or {}).get("config")
+            except DamagedRun:
+                config = None
+            # its config says whether it records them; without one, its companions' files do
+            asked = (config.get("rollout") or {}).get("figure_horizon") is not None if isinstance(config, dict) \
+                else some
+            if asked:
+                leave_out(rid, f"its rollouts file {path} is missing")
             continue
         try:
-            out[rid] = read_rollouts(path)
+            df = read_rollouts(path)
         except DamagedRun as exc:
-            line = f"{exc}; Figure 1 leaves it out"
-            res.notes.append(line)
-            if warn is not None:
-                warn(line)
-    return out
+            leave_out(rid, str(exc))
+            continue
+        bad = int((~np.isfinite(df[["obs_0", "obs_1"]].to_numpy(float))).any(axis=1).sum())
+        if bad:
+            leave_out(rid, f"its rollouts file {path} holds {bad} of {len(df)} rows with non-finite positions")
+            continue
+        out[rid] = df
+    return out, left_out
 
 
 def _interval_text(values: list[float]) -> str:
@@ -99,8 +125,11 @@ def figure1(res: SuiteResults, warn=None) -> tuple[Plot | None, Grid | None]:
     runs = maze_runs(res)
     if runs.empty:
         return None, None
-    data = _rollouts(res, runs, warn)
+    data, left_out = _rollouts(res, runs, warn)
     if not data:
+        if left_out:
+            res.notes.append(f"Figure 1 is not drawn: none of the maze runs has a usable rollouts file (left out: "
+                             f"{'; '.join(left_out)})")
         return None, None
     rids = [r for r in runs["run_id"] if r in data]
     per_run = {rid: {kind: metrics(df.loc[df["kind"] == kind, ["obs_0", "obs_1"]].to_numpy(float))
@@ -129,8 +158,9 @@ def figure1(res: SuiteResults, warn=None) -> tuple[Plot | None, Grid | None]:
     labels = {"dataset": f"dataset states ({len(ds)} per seed)", **PANELS}
     rows = [[Entry(labels[kind])] + [Entry(_interval_text([per_run[r][kind][m] for r in rids])) for m in METRICS]
             for kind in ("dataset", *PANELS)]
-    scale = (f"{task}, {len(rids)} seed{'s' if len(rids) > 1 else ''} ({', '.join(rids)}); rollouts of H = "
-             f"{horizon} steps from N = {starts} dataset states in each run's own dynamics model")
+    scale = (f"{task}, {len(rids)} seed{'s' if len(rids) > 1 else ''} ({', '.join(rids)})"
+             + (f", left out of every number: {'; '.join(left_out)}" if left_out else "")
+             + f"; rollouts of H = {horizon} steps from N = {starts} dataset states in each run's own dynamics model")
     grid = Grid(name="fig1", title="Figure 1: where rollouts go in the maze",
                 header=["states", *(HEADERS[m] for m in METRICS)], rows=rows,
                 caption=(f"Shares of each seed's predicted states (rollout rows) and of its dataset sample, mean over "

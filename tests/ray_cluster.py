@@ -12,9 +12,10 @@ import sys
 import time
 from pathlib import Path
 
-#: the head notices a lost node within a few seconds (Ray's defaults take about half a minute)
-FAST_HEALTH = {"health_check_initial_delay_ms": 1000, "health_check_period_ms": 1000,
-               "health_check_failure_threshold": 3}
+#: the head notices a lost node within a few seconds (Ray's defaults take about half a minute); the workers
+#: run at the tests' own priority (Ray's default, nice 15, starves them beside CI's own training jobs)
+SYSTEM_CONFIG = {"health_check_initial_delay_ms": 1000, "health_check_period_ms": 1000,
+                 "health_check_failure_threshold": 3, "worker_niceness": 0}
 
 
 #: set in the environment the cluster's own processes start with: Ray's dashboard agent (the job server)
@@ -39,7 +40,7 @@ def loopback_cluster(nodes: list[dict], head_cpus: int = 0, dashboard: bool = Fa
     try:
         cluster = Cluster(initialize_head=True, enable_token_auth=bool(token), head_node_args={
             "node_ip_address": "127.0.0.1", "num_cpus": head_cpus, "include_dashboard": dashboard,
-            "dashboard_host": "127.0.0.1", "dashboard_port": 0, "_system_config": FAST_HEALTH})
+            "dashboard_host": "127.0.0.1", "dashboard_port": 0, "_system_config": SYSTEM_CONFIG})
     except BaseException:
         _restore(saved)
         raise

@@ -12,7 +12,6 @@ import sys
 from pathlib import Path
 
 import typer
-from rich.console import Console
 from rich.markup import escape
 from rich.progress import (
     BarColumn,
@@ -24,15 +23,13 @@ from rich.progress import (
 )
 
 from ocean_bench import OceanBenchError
-from ocean_bench.cli_data import data_app
+from ocean_bench.cli_data import console, data_app, err_console
 
 app = typer.Typer(help="OCEAN benchmark harness: model-based offline RL runs, reports and regression checks.",
                   no_args_is_help=True, add_completion=False)
 run_app = typer.Typer(help="Train runs.", no_args_is_help=True)
 app.add_typer(run_app, name="run")
 app.add_typer(data_app, name="data")
-console = Console()
-err_console = Console(stderr=True)
 
 
 NUMERICS_HELP = ("Numeric path: default (the libraries pick by CPU) | portable (MKL, ATen and oneDNN pinned to "
@@ -358,7 +355,18 @@ def run_suite(
     except OceanBenchError as exc:
         _fail(exc)
     if dry_run:
-        _print_matrix(s, specs, group_populations(specs, k), gpus_per_run)
+        import torch
+
+        from ocean_bench.numerics import PORTABLE_THREADS
+
+        portable = all(sp.numerics == "portable" for sp in specs)
+        # the estimate's rates are those of the runs' thread count (kept, or measured at it)
+        before = torch.get_num_threads()
+        torch.set_num_threads(threads or (PORTABLE_THREADS if portable else threads_per_worker(workers)))
+        try:
+            _print_matrix(s, specs, group_populations(specs, k), gpus_per_run)
+        finally:
+            torch.set_num_threads(before)
         if backend == "local" and threads is not None and workers * threads > (os.cpu_count() or 1):
             _warn(f"--workers {workers} x --threads {threads} = {workers * threads} threads on "
                   f"{os.cpu_count() or 1} cores: the machine is oversubscribed (a step can be many times slower); "
@@ -466,6 +474,10 @@ def _sizes(sizes: list[int]) -> str:
                      for n in sorted(set(sizes), reverse=True))
 
 
+#: seconds between two progress lines of a suite whose output is not a terminal (a log), at most
+PROGRESS_EVERY_S = 30
+
+
 def _run_with_progress(pops, results: Path, backend: str, workers: int, address: str | None,
                        threads: list[int], gpus_per_run: float | None = None) -> dict:
     """Train ``pops`` (``threads``: torch threads of each) with live progress; run_id -> outcome."""
@@ -483,7 +495,7 @@ def _run_with_progress(pops, results: Path, backend: str, workers: int, address:
     run_bars: dict[str, int] = {}
     running: dict[str, object] = {}
     counts = {"done": 0, "failed": 0, "skipped": 0, "interrupted": 0}
-    last_line = [_time.monotonic()]
+    last_line: list = [_time.monotonic(), None]
 
     def on_event(kind: str, spec, err: str | None) -> None:
         if kind == "start":
@@ -510,10 +522,10 @@ def _run_with_progress(pops, results: Path, backend: str, workers: int, address:
             if p and rid in run_bars:
                 bar.update(run_bars[rid], completed=p["done"] if p["phase"] == "train" else 0,
                            description=f"{rid} [{p['phase']}]")
-        if not tty and _time.monotonic() - last_line[0] > 30:
-            last_line[0] = _time.monotonic()
-            print(f"progress: {sum(counts.values())}/{len(todo)} finished, {len(running)} running",
-                  flush=True)
+        line = f"progress: {sum(counts.values())}/{len(todo)} finished, {len(running)} running"
+        if not tty and _time.monotonic() - last_line[0] > PROGRESS_EVERY_S and line != last_line[1]:  # only on change
+            last_line[:] = [_time.monotonic(), line]
+            print(line, flush=True)
 
     with bar:
         try:
@@ -550,9 +562,10 @@ def _resumed(results: Path, spec, kind: str) -> str:
 def _print_matrix(s, specs, pops: list[list], gpus_per_run: float | None = None) -> None:
     """The matrix (a row per cell: its seeds and the sizes P of the populations they train in), the
     population count and the estimated cost (with ``gpus_per_run``, the GPU-hours Ray's tasks hold)."""
+    import torch
     from rich.table import Table
 
-    from ocean_bench.estimate import estimate_seconds, rates_for_estimate
+    from ocean_bench.estimate import estimate_seconds, kept_rates, rates_for_estimate, scaled_rates
 
     cells: dict[tuple, list] = {}
     for sp in specs:
@@ -579,7 +592,13 @@ def _print_matrix(s, specs, pops: list[list], gpus_per_run: float | None = None)
                       f"unknown here: this machine keeps no {dev} rates and has no GPU to measure them "
                       "(`ocean-bench bench --device cuda` keeps them on a GPU machine)")
         return
-    rates = {p: rates_for_estimate(dev, p, path) for p in sorted(set(size.values()))}
+    sizes = sorted(set(size.values()))
+    if not all(kept_rates(dev, p, path) is not None or scaled_rates(dev, p, path) is not None for p in sizes):
+        console.print(escape(f"measuring this machine's update rates at {torch.get_num_threads()} torch threads "
+                             f"(none kept for {dev}, {path} numerics; `ocean-bench bench` keeps them): "
+                             f"{len(sizes)} population size{'s' * (len(sizes) > 1)}, each 0.7 s of updates per "
+                             "algorithm and precision, longer under load"), highlight=False, soft_wrap=True)
+    rates = {p: rates_for_estimate(dev, p, path) for p in sizes}
 
     def cost(group) -> float:
         return sum(estimate_seconds(sp, size[sp.run_id], dev, rates[size[sp.run_id]][0]) for sp in group) / 3600

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -26,8 +27,19 @@ from ocean_bench import OceanBenchError, inside
 
 data_app = typer.Typer(help="List, inspect, fetch and generate datasets (D4RL files, Minari datasets, built-in).",
                        no_args_is_help=True)
-console = Console()
-err_console = Console(stderr=True)
+
+
+def _console(stderr: bool = False) -> Console:
+    """Rich's console for stdout (or stderr). Into a pipe or a log (not a terminal) with no ``COLUMNS``
+    set, lines are not wrapped at rich's 80 columns: tables keep their full width."""
+    stream = sys.stderr if stderr else sys.stdout
+    wide = not stream.isatty() and not os.environ.get("COLUMNS")
+    return Console(stderr=stderr, width=100_000 if wide else None)
+
+
+#: the CLI's consoles (``ocean_bench.cli`` prints through them too)
+console = _console()
+err_console = _console(stderr=True)
 
 
 def _fail(exc: Exception) -> None:

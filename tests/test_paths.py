@@ -200,7 +200,8 @@ def test_a_store_whose_folders_are_links_is_read_and_a_file_linked_out_is_one_li
     st = runner.invoke(app, ["status", str(suite), "--results", str(res)], env=env)
     assert st.exit_code == 0 and "6 done, 0 running" in st.output, st.output
     base = tmp_path / "reg.parquet"
-    up = runner.invoke(app, ["regress", str(suite), "--results", str(res), "--baseline", str(base), "--update-baseline"])
+    up = runner.invoke(app, ["regress", str(suite), "--results", str(res), "--baseline", str(base),
+                             "--update-baseline"])
     assert up.exit_code == 0, up.output
 
     victim = disk / "manifests" / f"{specs[0].run_id}.json"

@@ -89,7 +89,7 @@ def test_rates_for_an_unmeasured_population_are_scaled_from_the_kept_ones(cache,
     assert "scaled from those `ocean-bench bench` kept for P = 1 and P = 8" in line
     rates16, line16 = estimate.rates_for_estimate("cpu", 16)  # beyond the largest: its seed-steps/s
     assert rates16["sac_steps_per_s"] == pytest.approx(320 / 16) and "kept for P = 8" in line16
-    res = runner.invoke(app, ["run", "suite", "ci", "--dry-run", "--numerics", "default"])
+    res = runner.invoke(app, ["run", "suite", "ci", "--dry-run", "--numerics", "default", "--threads", "1"])
     assert res.exit_code == 0, res.output
     assert "P = 3: rates scaled from those `ocean-bench bench` kept" in " ".join(res.output.split())
     # the ci suite's own path is portable: rates kept for the default path do not stand for it
@@ -99,3 +99,45 @@ def test_rates_for_an_unmeasured_population_are_scaled_from_the_kept_ones(cache,
     res = runner.invoke(app, ["run", "suite", "ci", "--dry-run"])
     assert res.exit_code == 0, res.output
     assert "P = 3: rates scaled from those `ocean-bench bench` kept" in " ".join(res.output.split())
+
+
+def test_the_dry_run_measures_at_the_runs_thread_count_and_says_so_first(tmp_path, monkeypatch):
+    """``--threads 1``: the rates are measured (or looked up) at 1 torch thread, not this machine's cores, and
+    a dry run that must measure says so before it does."""
+    import collections
+    import textwrap
+
+    import torch
+    from typer.testing import CliRunner
+
+    from ocean_bench import estimate
+    from ocean_bench.cli import app
+
+    seen = []
+
+    def fixed(*a, **k):
+        seen.append(torch.get_num_threads())
+        return collections.defaultdict(lambda: 100.0)
+
+    monkeypatch.setattr(estimate, "measured_rates", fixed)
+    monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path / "cache"))  # no kept rates
+    suite = tmp_path / "s.toml"
+    suite.write_text(textwrap.dedent("""
+        profile = "test"
+        seeds = 1
+        [[matrix]]
+        task = ["hopper-random-v2"]
+        algo = ["mopo"]
+    """))
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        out = CliRunner().invoke(app, ["run", "suite", str(suite), "--dry-run", "--threads", "1"],
+                                 env={"COLUMNS": "300"})
+    finally:
+        torch.set_num_threads(before)
+    assert out.exit_code == 0, out.output
+    assert seen == [1]
+    text = " ".join(out.output.split())
+    assert "measuring this machine's update rates at 1 torch threads" in text
+    assert text.index("measuring this machine's") < text.index("rates measured now at 1 torch threads")

@@ -53,9 +53,17 @@ def _suite(tmp_path) -> str:
     return str(p)
 
 
-def _run(suite: str, res, *extra: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run(cli("run", "suite", suite, "--results", str(res), "--threads", "1", *extra), env=ENV,
+def _run(suite: str, res, *extra: str, timeout: float = 600, cache=None) -> subprocess.CompletedProcess:
+    env = {**ENV, "OCEAN_BENCH_CACHE": str(cache)} if cache is not None else ENV
+    return subprocess.run(cli("run", "suite", suite, "--results", str(res), "--threads", "1", *extra), env=env,
                           capture_output=True, text=True, timeout=timeout)
+
+
+def _fresh(tmp_path) -> dict:
+    """A worker node's ``env_vars``: a cache of the test's own, empty at first. Every comparison with
+    :func:`local_numbers` builds its dataset and dynamics model anew (a cached model keeps the thread count
+    it was trained at: one another test trained at other threads would give other numbers)."""
+    return {"OCEAN_BENCH_CACHE": str(tmp_path / "node-cache")}
 
 
 def _numbers(res) -> pd.DataFrame:
@@ -66,7 +74,7 @@ def _numbers(res) -> pd.DataFrame:
 def local_numbers(tmp_path_factory):
     """The suite's numbers from --backend local (one worker, one thread)."""
     tmp = tmp_path_factory.mktemp("local")
-    out = _run(_suite(tmp), tmp / "res")
+    out = _run(_suite(tmp), tmp / "res", cache=tmp / "cache")  # built anew, as each cluster test builds its own
     assert out.returncode == 0, out.stdout + out.stderr
     return _numbers(tmp / "res")
 
@@ -216,7 +224,8 @@ def test_a_lost_node_interrupts_its_runs_and_a_rerun_resumes_them(tmp_path, loca
 @pytest.mark.slow
 def test_a_killed_driver_leaves_no_run_claimed(tmp_path, local_numbers):
     suite, res = _suite(tmp_path), tmp_path / "res"
-    with loopback_cluster([{"num_cpus": 1}, {"num_cpus": 1}]) as (c, nodes):
+    shared = _fresh(tmp_path)
+    with loopback_cluster([{"num_cpus": 1, "env_vars": shared}, {"num_cpus": 1, "env_vars": shared}]) as (c, nodes):
         proc = subprocess.Popen(cli("run", "suite", suite, "--results", str(res), "--threads", "1", "--backend", "ray",
                                     "--address", c.address), env=ENV, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
@@ -271,7 +280,9 @@ def test_a_suite_submitted_as_a_ray_job_runs_on_the_cluster_and_status_shows_it(
     ``$RAY_ADDRESS`` (no --address); ``status`` from another shell shows its runs in progress."""
     suite, res = _suite(tmp_path), tmp_path / "res"
     ray_cli = Path(sys.executable).parent / "ray"
-    with loopback_cluster([{"num_cpus": 1}, {"num_cpus": 1}], dashboard=True) as (c, nodes):
+    shared = _fresh(tmp_path)
+    with loopback_cluster([{"num_cpus": 1, "env_vars": shared}, {"num_cpus": 1, "env_vars": shared}],
+                          dashboard=True) as (c, nodes):
         jobs = f"http://{c.webui_url}"
         sub = subprocess.run([str(ray_cli), "job", "submit", "--address", jobs, "--submission-id", "ocean-suite",
                               "--no-wait", "--", str(Path(sys.executable).parent / "ocean-bench"), "run", "suite",

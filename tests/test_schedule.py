@@ -415,3 +415,22 @@ def test_status_refuses_an_only_that_matches_nothing(tmp_path):
     suite = _suite(tmp_path, ["mbpo"])
     out = runner.invoke(app, ["status", str(suite), "--results", str(tmp_path / "res"), "--only", "seed=../../x"])
     assert out.exit_code == 2 and "no run matches --only seed=../../x" in " ".join(out.output.split())
+
+
+def test_into_a_log_tables_keep_their_width_and_the_progress_line_comes_only_on_change(tmp_path, monkeypatch):
+    """Output that is not a terminal: no wrapping at rich's 80 columns, and a progress line only when it says
+    something new (a smoke log held the same line 14 times)."""
+    import ocean_bench.cli as cli_mod
+
+    env = {k: v for k, v in os.environ.items() if k != "COLUMNS"}
+    listing = subprocess.run([sys.executable, "-m", "ocean_bench.cli", "data", "list"], env=env,
+                             capture_output=True, text=True, timeout=120)
+    assert any("as recorded; make it: ocean-bench data generate halfcheetah-medium-replay-v2" in ln
+               for ln in listing.stdout.splitlines()), listing.stdout
+
+    monkeypatch.setattr(cli_mod, "PROGRESS_EVERY_S", 0.0)  # a line at every poll, were it not for the rule
+    suite = _suite(tmp_path, ["mbpo"])
+    out = runner.invoke(app, ["run", "suite", str(suite), "--results", str(tmp_path / "res"), "--threads", "1"])
+    assert out.exit_code == 0, out.output
+    lines = [ln for ln in out.output.splitlines() if ln.startswith("progress: ")]
+    assert lines[0] == "progress: 0/1 finished, 1 running" and len(lines) == len(set(lines)) <= 2, lines

@@ -614,3 +614,21 @@ def test_a_failing_report_leaves_no_partial_folder_and_the_last_good_one(tmp_pat
     assert _snapshot(out) == good  # the earlier report as it was, nothing beside it
     assert runner.invoke(app, ["report", "mini4", "--results", str(root), "--out", str(out)]).exit_code == 0
     assert _snapshot(out) != good and sorted(p.name for p in out.iterdir()) == ["mini4"]
+
+
+def test_identical_curves_are_drawn_dashed_and_named(tmp_path):
+    """Two methods with the same numbers at every evaluation: one line would hide the other."""
+    from ocean_bench.report.figures import learning_curves
+
+    for seed in (0, 1):
+        for rollout in ("mbpo", "noise"):
+            write_synthetic_run(tmp_path, "same", "hopper-medium-v2", "mopo", rollout, seed, [10.0 + seed, 20.0])
+        write_synthetic_run(tmp_path, "same", "hopper-medium-v2", "mopo", "ocean", seed, [11.0, 25.0 + seed])
+    res = load_results(tmp_path, "same")
+    for plot in (learning_curves(res), figure3(res)):
+        assert "Identical curves, drawn dashed over the one they equal: MOPO+noise = MOPO (hopper-medium-v2)" \
+            in plot.caption, plot.caption
+        assert "OCEAN" not in plot.caption.split("Identical curves")[1].split(".")[0]
+        dashed = [line.get_label() for ax in plot.figure.axes for line in ax.get_lines()
+                  if line.get_linestyle() == "--"]
+        assert len(dashed) == 1 and "identical to MOPO (dashed over it)" in dashed[0]

@@ -55,8 +55,12 @@ def _steps(x: float, _pos=None) -> str:
 
 
 def _draw(ax, res: SuiteResults, keys: list[CellKey], labels: list[str], colors: list[str],
-          rollout: bool = False) -> None:
-    """One line per cell; with ``rollout`` each legend entry gets the cell's rollout statistics."""
+          rollout: bool = False) -> list[tuple[str, str]]:
+    """One line per cell; with ``rollout`` each legend entry gets the cell's rollout statistics. A curve
+    equal to one drawn before it (the same steps and numbers) is drawn dashed over it and its legend entry
+    says so; returns those (label, the label it equals)."""
+    drawn: list[tuple[str, object]] = []
+    same: list[tuple[str, str]] = []
     for key, label, color in zip(keys, labels, colors):
         c = curve(res, key)
         if c.empty:
@@ -65,8 +69,13 @@ def _draw(ax, res: SuiteResults, keys: list[CellKey], labels: list[str], colors:
         text = f"{label} ({n} seed{'s' if n != 1 else ''})"
         if rollout and res.rollout(key) is not None:
             text += "\nlen {}, trunc {}, expl {}".format(*rollout_texts(res.rollout(key)))
+        twin = next((lab for lab, other in drawn if other[["step", "mean"]].equals(c[["step", "mean"]])), None)
+        if twin is not None:
+            same.append((label, twin))
+            text += f"\nidentical to {twin} (dashed over it)"
+        drawn.append((label, c.reset_index(drop=True)))
         ax.plot(c["step"], c["mean"], color=color, lw=1.6, marker="o" if len(c) < 15 else None, ms=3,
-                label=text)
+                label=text, ls="--" if twin is not None else "-")
         band = c.dropna(subset=["std"])
         if not band.empty:
             ax.fill_between(band["step"], band["mean"] - band["std"], band["mean"] + band["std"], color=color,
@@ -76,6 +85,15 @@ def _draw(ax, res: SuiteResults, keys: list[CellKey], labels: list[str], colors:
     ax.set_ylabel("normalized score")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
+    return same
+
+
+def _identical_note(same: list[tuple[str, str, str]]) -> str:
+    """A caption sentence naming the curves equal to another (task, label, the label it equals)."""
+    if not same:
+        return ""
+    return (" Identical curves, drawn dashed over the one they equal: "
+            + "; ".join(f"{lab} = {twin} ({task})" for task, lab, twin in same) + ".")
 
 
 def _colors(keys: list[CellKey]) -> list[str]:
@@ -92,13 +110,14 @@ def learning_curves(res: SuiteResults) -> Plot:
     cols = min(3, len(tasks))
     rows = -(-len(tasks) // cols)
     fig = Figure(figsize=(5.2 * cols, 3.8 * rows), layout="constrained")
+    same: list[tuple[str, str, str]] = []
     for i, task in enumerate(tasks):
         ax = fig.add_subplot(rows, cols, i + 1)
         keys = [k for k in present if k.task == task]
-        _draw(ax, res, keys, [k.method() for k in keys], _colors(keys))
+        same += [(task, *pair) for pair in _draw(ax, res, keys, [k.method() for k in keys], _colors(keys))]
         ax.set_title(task, fontsize=10)
     caption = (f"Normalized score at each evaluation vs gradient steps, per task and method; "
-               f"{BAND}. The last point is the final evaluation. {describe(res)}")
+               f"{BAND}. The last point is the final evaluation.{_identical_note(same)} {describe(res)}")
     return Plot("curves", "Learning curves", fig, caption)
 
 
@@ -138,12 +157,13 @@ def figure3(res: SuiteResults) -> Plot | None:
         return None
     fig = Figure(figsize=(5.2 * min(2, len(panels)), 3.9 * (-(-len(panels) // 2))), layout="constrained")
     cols = min(2, len(panels))
-    used, stats = [], {}
+    used, stats, same = [], {}, []
     for i, (letter, task, title, have) in enumerate(panels):
         ax = fig.add_subplot(-(-len(panels) // cols), cols, i + 1)
         keys = [k for k, _ in have]
         used += keys
-        _draw(ax, res, keys, [lab for _, lab in have], _colors(keys), rollout=True)
+        same += [(task, *pair) for pair in _draw(ax, res, keys, [lab for _, lab in have], _colors(keys),
+                                                 rollout=True)]
         ax.set_title(f"({letter}) {title}\n{task}", fontsize=9)
         for k, lab in have:
             stats.setdefault(lab if letter in "ab" else f"RAMBO+OCEAN {lab}", []).append(res.rollout(k))
@@ -152,7 +172,7 @@ def figure3(res: SuiteResults) -> Plot | None:
     roll = (f" Legend: each line's rollout statistics; {rollout_caption(stats)}"
             if any(r is not None for v in stats.values() for r in v) else "")
     caption = (f"Panels {', '.join(p[0] for p in panels)}: ablations, normalized score vs gradient steps; {BAND}."
-               f" Paper: MOPO 2M steps, RAMBO 1M, 8 seeds.{where}{roll} {describe(res, used)}")
+               f" Paper: MOPO 2M steps, RAMBO 1M, 8 seeds.{where}{roll}{_identical_note(same)} {describe(res, used)}")
     return Plot("figure3", "Figure 3: ablations", fig, caption)
 
 

@@ -172,7 +172,8 @@ def _address(hexaddr: str, width: int) -> str:
     raw = bytes.fromhex(hexaddr)
     if width == 8:
         return str(ipaddress.IPv4Address(raw[::-1]))
-    return str(ipaddress.IPv6Address(b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))))
+    v6 = ipaddress.IPv6Address(b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4)))
+    return str(v6.ipv4_mapped or v6)  # ::ffff:127.0.0.1 is 127.0.0.1 on a dual-stack socket
 
 
 def cluster_pids(cluster, nodes) -> set[int]:

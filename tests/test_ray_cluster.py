@@ -208,7 +208,7 @@ def test_a_lost_node_interrupts_its_runs_and_a_rerun_resumes_them(tmp_path, loca
         out, _ = proc.communicate(timeout=300)
         assert proc.returncode == 1, out
         assert f"interrupted {lost}: its Ray node was lost" in out, out
-        assert "1 finished, 0 failed, 1 interrupted (a Ray node or worker was lost" in out, out
+        assert "1 finished, 0 failed, 1 interrupted (their worker process or Ray node was lost" in out, out
         man = read_manifest(res, "sched", lost)
         assert man["status"] == "interrupted" and "node was lost" in man["error"]
         st = subprocess.run(cli("status", suite, "--results", str(res)), env=ENV, capture_output=True, text=True)

@@ -40,11 +40,15 @@ ENV = {**{k: v for k, v in os.environ.items() if k not in LOOPBACK_RAY}, "RAY_AU
 
 
 def _suite(tmp_path) -> str:
-    """Two cells of one task (one population each): MOPO with MBPO's and with OCEAN's rollouts."""
+    """Two cells of one task (one population each): MOPO with MBPO's and with OCEAN's rollouts, on the
+    portable numeric path (the one whose numbers do not depend on the process they train in: the Ray task
+    gets its pins through its runtime_env)."""
     p = tmp_path / "sched.toml"
     p.write_text(textwrap.dedent("""
         profile = "test"
         seeds = 1
+        [defaults]
+        numerics = "portable"
         [[matrix]]
         task = ["hopper-random-v2"]
         algo = ["mopo"]

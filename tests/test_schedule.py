@@ -157,8 +157,10 @@ def test_run_single_stopped_by_a_signal_is_interrupted(tmp_path, sig, how):
     """``kill <pid>`` (SIGTERM) or Ctrl-C (SIGINT) of ``run single``: rc 130, one line, and the manifest says
     interrupted (not failed, not running with a dead pid)."""
     res = tmp_path / "res"
+    # SIGINT as a terminal's Ctrl-C delivers it (a job started in the background of a script inherits it ignored)
     proc = subprocess.Popen([sys.executable, "-m", "ocean_bench.cli", "run", "single", "--profile", "test",
-                             "--results", str(res)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--results", str(res)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     manifests = res / "single" / "_manifests"
     deadline = time.time() + 120
     while time.time() < deadline and not any(manifests.glob("*.json")):
@@ -369,9 +371,10 @@ def test_a_population_of_two_writes_what_runs_alone_write(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_killed_worker_fails_the_members_of_its_population_it_had_started(tmp_path):
-    """The worker training population {s0, s1} is killed while s0 trains: s0 fails ("worker process died",
-    it resumes on a rerun); s1 is done (retried, if the population had not started it) or failed likewise."""
+def test_a_killed_worker_interrupts_the_members_of_its_population_it_had_started(tmp_path):
+    """The worker training population {s0, s1} is killed while s0 trains: s0 is interrupted ("its worker
+    process died", it resumes on a rerun); s1 is done (retried, if the population had not started it) or
+    interrupted likewise."""
 
     p = tmp_path / "pair.toml"
     p.write_text('profile = "test"\nseeds = 2\n[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\n'
@@ -382,9 +385,9 @@ def test_a_killed_worker_fails_the_members_of_its_population_it_had_started(tmp_
                               res / "pair" / "_manifests" / f"{s0.run_id}.json")
     assert rc == 1, out
     assert "in 1 population (1 of P = 2)" in out and "worker process died" in out
-    assert run_state(res, s0).state == "failed" and "worker process died" in run_state(res, s0).error
+    assert run_state(res, s0).state == "interrupted" and "worker process died" in run_state(res, s0).error
     second = run_state(res, s1)
-    assert second.state == "done" or (second.state == "failed" and "worker process died" in second.error)
+    assert second.state == "done" or (second.state == "interrupted" and "worker process died" in second.error)
 
 
 def test_a_run_of_another_host_is_running_while_its_lock_is_held_and_interrupted_after(tmp_path):

@@ -134,7 +134,9 @@ def _stderr_kept_if(keep: Callable[[], bool]):
 def connect(ray, address: str | None) -> bool:
     """Join the cluster at ``address`` (:func:`_cluster_address`), or start a local instance; True when
     this call did (and so shuts it down). One-line errors, within seconds where nothing listens, and
-    after :data:`CONNECT_TIMEOUT_S` where something does but the driver cannot join."""
+    after :data:`CONNECT_TIMEOUT_S` where something does but the driver cannot join (the join runs in a
+    thread, so that a cluster that never answers cannot hang the driver; a local instance starts in the
+    calling thread, since its processes die with the thread that started them)."""
     if ray.is_initialized():
         return False
     target = _cluster_address(ray, address)
@@ -154,6 +156,13 @@ def connect(ray, address: str | None) -> bool:
             if is_loopback(host):  # the driver's node IP matches the address: a cluster on this machine
                 kwargs["_node_ip_address"] = "127.0.0.1"
                 dialing = _loopback_dialing(ray)
+    if target is None:  # here, not in a thread: Ray's processes die with the thread that started them
+        try:
+            ray.init(**kwargs)
+        except Exception as exc:
+            raise OceanBenchError(f"cannot start {where}: {type(exc).__name__}: "
+                                  f"{(str(exc).strip().splitlines() or [''])[0]}") from None
+        return True
     outcome: list = []
 
     def init() -> None:

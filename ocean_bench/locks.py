@@ -11,11 +11,15 @@ import fcntl
 from pathlib import Path
 
 
+def _lock_file(target: Path) -> Path:
+    return Path(str(target) + ".lock")
+
+
 @contextlib.contextmanager
 def file_lock(target: Path):
     """Exclusive lock on ``<target>.lock`` (blocks until free). Works across processes on one host
     and on shared filesystems that support POSIX locks."""
-    lock = Path(str(target) + ".lock")
+    lock = _lock_file(target)
     lock.parent.mkdir(parents=True, exist_ok=True)
     with open(lock, "a") as fh:
         fcntl.flock(fh, fcntl.LOCK_EX)
@@ -29,7 +33,7 @@ def file_lock(target: Path):
 def try_lock(target: Path):
     """Exclusive lock on ``<target>.lock`` if it is free: yields True (held until the block ends), or
     False at once when another live process holds it."""
-    lock = Path(str(target) + ".lock")
+    lock = _lock_file(target)
     lock.parent.mkdir(parents=True, exist_ok=True)
     with open(lock, "a") as fh:
         try:
@@ -47,9 +51,8 @@ def held(target: Path) -> bool:
     """True when a live process holds ``<target>.lock`` (tested by taking it for a moment, so a
     ``try_lock`` at that very moment may see it held; used only for a run whose process is on another
     host, where no pid can be checked)."""
-    lock = Path(str(target) + ".lock")
     try:
-        fh = open(lock, "rb")
+        fh = open(_lock_file(target), "rb")
     except OSError:
         return False
     with fh:

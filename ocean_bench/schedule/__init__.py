@@ -15,6 +15,7 @@ from pathlib import Path
 
 from ocean_bench import OceanBenchError, inside, write_atomic
 from ocean_bench.config import RunSpec, population_key
+from ocean_bench.locks import held
 from ocean_bench.store import (
     DamagedRun,
     previous_manifest,
@@ -56,13 +57,6 @@ def _pid_alive(pid: int) -> bool:
 def sigterm_as_interrupt(signum, frame):
     """A SIGTERM handler: stop as Ctrl-C does (``kill <pid>`` is what a nohup'd suite gets)."""
     raise KeyboardInterrupt(f"signal {signum}")
-
-
-def _lock_free(target: Path) -> bool:
-    """True when no process holds ``target``'s run lock (a lock file that is not there is free)."""
-    from ocean_bench.locks import held
-
-    return not held(target)
 
 
 def run_state(root: Path, spec: RunSpec) -> RunState:
@@ -113,7 +107,7 @@ def run_state(root: Path, spec: RunSpec) -> RunState:
         if man.get("host") == socket.gethostname():
             if isinstance(pid, int) and not _pid_alive(pid):
                 return RunState(spec.run_id, "interrupted")
-        elif _lock_free(run_lock_path(root, spec)):  # on another host: its lock says whether it still runs
+        elif not held(run_lock_path(root, spec)):  # on another host: its lock says whether it still runs
             return RunState(spec.run_id, "interrupted", f"its process on {man.get('host')} is gone (its lock "
                                                         "is free)")
         return RunState(spec.run_id, "running")

@@ -231,12 +231,13 @@ def check_like(plugin: plugins.Plugin) -> None:
 
     cls = plugins.load(plugin)
     if (like := getattr(cls, "like", None)) not in MODEL_BASED:
-        raise OceanBenchError(f"agent plugin {plugin.name!r} ({plugin.identity}): its class attribute `like` must "
-                              f"name the built-in algorithm whose loop and settings it takes "
-                              f"({', '.join(MODEL_BASED)}), got {like!r}")
+        raise plugins.PluginUnusable(f"agent plugin {plugin.name!r} ({plugin.identity}): its class attribute "
+                                     f"`like` must name the built-in algorithm whose loop and settings it takes "
+                                     f"({', '.join(MODEL_BASED)}), got {like!r}")
     if (est := getattr(cls, "penalty_estimator", None)) not in ESTIMATORS:
-        raise OceanBenchError(f"agent plugin {plugin.name!r} ({plugin.identity}): penalty_estimator {est!r} is none "
-                              f"of {', '.join(ESTIMATORS)} (a plugin cannot add an uncertainty estimator)")
+        raise plugins.PluginUnusable(f"agent plugin {plugin.name!r} ({plugin.identity}): penalty_estimator "
+                                     f"{est!r} is none of {', '.join(ESTIMATORS)} (a plugin cannot add an "
+                                     "uncertainty estimator)")
 
 
 def refuse_params(cfg, kind: str, name: str) -> None:

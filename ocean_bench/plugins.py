@@ -40,6 +40,12 @@ GROUPS = {"rollout": "ocean_bench.rollouts", "agent": "ocean_bench.agents"}
 BASES = {"rollout": ("ocean_bench.rollout.base", "RolloutStrategy"), "agent": ("ocean_bench.agents.sac", "SAC")}
 
 
+class PluginUnusable(OceanBenchError):
+    """A declared plugin that cannot be used: it fails to import, is of the wrong kind, or its class
+    breaks a rule (``Params``, an agent's ``like``). Commands that only read a store (status, regress)
+    show the runs that use it as such and go on with the others."""
+
+
 @dataclass(frozen=True)
 class Plugin:
     """One entry point: ``name`` in ``kind``'s group, from distribution ``dist`` at ``version``;
@@ -108,16 +114,16 @@ def load(plugin: Plugin):
         for part in attr.split(".") if attr else ():
             obj = getattr(obj, part)
     except (Exception, SystemExit) as exc:  # any import-time failure of foreign code is that plugin's alone
-        raise OceanBenchError(f"{what} failed to import: {type(exc).__name__}: {exc}") from None
+        raise PluginUnusable(f"{what} failed to import: {type(exc).__name__}: {exc}") from None
     base = BASES[plugin.kind]
     if not is_subclass_by_name(obj, base):
-        raise OceanBenchError(f"{what} is not a subclass of {base[0]}.{base[1]}")
+        raise PluginUnusable(f"{what} is not a subclass of {base[0]}.{base[1]}")
     params = getattr(obj, "Params", None)
     if params is not None and not (dataclasses.is_dataclass(params) and isinstance(params, type)):
-        raise OceanBenchError(f"{what}: its Params must be a dataclass")
+        raise PluginUnusable(f"{what}: its Params must be a dataclass")
     for f in dataclasses.fields(params) if params is not None else ():
         if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise OceanBenchError(f"{what}: parameter {f.name!r} needs a default")
+            raise PluginUnusable(f"{what}: parameter {f.name!r} needs a default")
     return obj
 
 

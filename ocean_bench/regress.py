@@ -10,7 +10,8 @@ seeds, the tolerance is
 one seed on a side, or zero spread, only the floor applies). |d| <= tol: ok; d < -tol: regressed;
 d > tol: improved (the baseline needs an update). A seed whose config hash differs from the
 baseline's makes the cell "config changed" (not a score verdict); a cell with no current final
-score is "missing". Everything but ok fails the check.
+score is "missing"; a cell whose plugin cannot be used here is "plugin unusable" (not judged).
+Everything but ok fails the check.
 
 When a seed's baseline run and current run carry the same compute record (:mod:`ocean_bench.record`:
 numeric path, thread count, library versions, device, and the CPU model unless both are on the portable
@@ -30,7 +31,7 @@ already regressed), which fails the check too.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,8 @@ from scipy import stats
 from ocean_bench import OceanBenchError, write_atomic
 from ocean_bench.record import COLUMNS, KEYS, differences, same_numbers_expected
 
+#: the verdict of a baseline cell whose plugin cannot be used here (its runs cannot be named)
+UNUSABLE = "plugin unusable"
 CELL = ["task", "algo", "rollout", "n", "delta", "u_T", "selection", "estimator", "lam", "profile"]
 BASELINE_COLUMNS = [*CELL, "seed", "config_hash", "run_id", "score", "frac_explored"]
 DEFAULT_FLOOR = 2.0
@@ -79,6 +82,30 @@ def baseline_cells(baseline: pd.DataFrame, cells: set[tuple]) -> pd.DataFrame:
     """The rows of ``baseline`` whose cell is one of ``cells``."""
     keep = [tuple(row) in cells for row in baseline[CELL].itertuples(index=False)]
     return baseline[keep]
+
+
+def _uses(cell: tuple, run) -> bool:
+    """Whether baseline cell ``cell`` is the cell of :class:`~ocean_bench.suites.UnusableRun` ``run``
+    (its labels begin with the run's algo and rollout names; the plugin's parameters follow them)."""
+    parts = dict(zip(CELL, cell))
+    return (parts["task"], str(parts["algo"]).split(" ")[0], str(parts["rollout"]).split(" ")[0],
+            parts["profile"]) == (run.task, run.algo, run.rollout, run.profile)
+
+
+def unusable_cells(baseline: pd.DataFrame, runs) -> pd.DataFrame:
+    """The rows of ``baseline`` whose cell is that of one of ``runs`` (runs whose plugin cannot be used)."""
+    keep = [any(_uses(tuple(row), r) for r in runs) for row in baseline[CELL].itertuples(index=False)]
+    return baseline[keep]
+
+
+def mark_unusable(verdicts: list[CellVerdict], runs) -> list[CellVerdict]:
+    """``verdicts`` with each cell of ``runs`` (runs whose plugin cannot be used) not judged: verdict
+    "plugin unusable", and the plugin's one-line problem as ``why``."""
+    out = []
+    for v in verdicts:
+        hit = next((r for r in runs if _uses(v.cell, r)), None)
+        out.append(v if hit is None else replace(v, verdict=UNUSABLE, why=hit.error))
+    return out
 
 
 def write_baseline(scores: pd.DataFrame, path: Path) -> None:

@@ -61,6 +61,22 @@ class Suite:
     profile: str
     seeds: tuple[int, ...]
     specs: tuple[RunSpec, ...]
+    #: runs a reading command could not build (``load_suite(reading=True)``): their plugin cannot be used
+    unusable: tuple[UnusableRun, ...] = ()
+
+
+@dataclass(frozen=True)
+class UnusableRun:
+    """A run of a suite whose plugin cannot be used (:class:`ocean_bench.plugins.PluginUnusable`). Its run
+    id hashes the plugin's parameters with their defaults, so neither the id nor the run's files can be
+    named: a reading command shows the run as this, with ``error``, and reads the others."""
+
+    task: str
+    algo: str
+    rollout: str
+    seed: int
+    profile: str
+    error: str
 
 
 def suite_dirs() -> list[Path]:
@@ -144,7 +160,7 @@ class _Checker:
 
     def __init__(self, path: Path, tasks: bool = True) -> None:
         self.path = path
-        self.tasks = tasks
+        self.tasks = tasks  # False: a reading command's check (nor is an unusable plugin's parameter)
 
     def fail(self, where: str, msg: str) -> typing.NoReturn:
         raise OceanBenchError(f"suite file {self.path}: {where}: {msg}")
@@ -160,6 +176,10 @@ class _Checker:
         try:
             p = find_plugin(kind, plugin)
             known = [f.name for f in plugins.param_fields(plugins.load(p))]
+        except plugins.PluginUnusable as exc:
+            if not self.tasks:  # reading: the runs that use it are shown as unusable
+                return section, f"{plugin}.{param}"
+            self.fail(where, str(exc))
         except OceanBenchError as exc:
             self.fail(where, str(exc))
         if param not in known:
@@ -307,6 +327,7 @@ def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] |
         chk.fail("matrix", "needs at least one [[matrix]] block")
 
     specs: dict[str, RunSpec] = {}
+    unusable: list[UnusableRun] = []
     for i, block in enumerate(blocks):
         where = f"matrix[{i}]"
         if not isinstance(block, dict):
@@ -333,6 +354,14 @@ def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] |
             for seed in seeds:
                 try:
                     spec = _build(settings, seed, path.stem, profile, paper_steps)
+                except plugins.PluginUnusable as exc:
+                    if not reading:
+                        chk.fail(where, str(exc))
+                    unusable.append(UnusableRun(
+                        task=str(task), algo=str(settings.get(("agent", "algo"), AgentConfig.algo)),
+                        rollout=str(settings.get(("rollout", "strategy"), RolloutConfig.strategy)), seed=seed,
+                        profile=profile, error=str(exc)))
+                    continue
                 except OceanBenchError as exc:
                     chk.fail(where, str(exc))
                 except TypeError as exc:
@@ -344,7 +373,7 @@ def load_suite(name_or_path: str, profile: str | None = None, seeds: list[int] |
                              f"({spec.run_id}): {k} is not part of a run id, so it cannot vary within a suite; set "
                              "one value (in defaults, or with the command's flag)")
     return Suite(name=path.stem, path=path, description=str(raw.get("description", "")), profile=profile,
-                 seeds=tuple(seeds), specs=tuple(resolve_sources(list(specs.values()))))
+                 seeds=tuple(seeds), specs=tuple(resolve_sources(list(specs.values()))), unusable=tuple(unusable))
 
 
 def resolve_sources(specs: list[RunSpec]) -> list[RunSpec]:
@@ -363,16 +392,22 @@ def resolve_sources(specs: list[RunSpec]) -> list[RunSpec]:
     return out
 
 
-def filter_specs(specs, only: list[str]) -> list[RunSpec]:
-    """Keep specs matching every ``key=value`` (keys as in suite files, e.g. task=..., algo=...,
-    rollout=..., seed=0, rollout.u_T=mean); a key given more than once keeps a spec matching any of
-    its values (``task=a task=b``: both tasks). Values compare as strings."""
+def _only_conditions(only: list[str]) -> dict[str, set[str]]:
+    """``--only`` items -> key (aliases resolved) -> the values any of which it keeps."""
     conds: dict[str, set[str]] = {}
     for item in only:
         if "=" not in item:
             raise OceanBenchError(f"--only expects key=value, got {item!r}")
         key, value = item.split("=", 1)
         conds.setdefault(ALIASES.get(key, key), set()).add(value)
+    return conds
+
+
+def filter_specs(specs, only: list[str]) -> list[RunSpec]:
+    """Keep specs matching every ``key=value`` (keys as in suite files, e.g. task=..., algo=...,
+    rollout=..., seed=0, rollout.u_T=mean); a key given more than once keeps a spec matching any of
+    its values (``task=a task=b``: both tasks). Values compare as strings."""
+    conds = _only_conditions(only)
 
     def get(spec: RunSpec, key: str):
         obj = spec
@@ -383,6 +418,16 @@ def filter_specs(specs, only: list[str]) -> list[RunSpec]:
         return obj
 
     return [s for s in specs if all(str(get(s, k)) in values for k, values in conds.items())]
+
+
+def filter_unusable(runs, only: list[str]) -> list[UnusableRun]:
+    """:func:`filter_specs` for :class:`UnusableRun`: matched on what they know (task, algo, rollout,
+    seed, profile); a key they cannot answer (a setting of the unbuilt run) keeps them, so a problem is
+    shown rather than hidden."""
+    known = {"data.task": "task", "agent.algo": "algo", "rollout.strategy": "rollout", "seed": "seed",
+             "profile": "profile"}
+    conds = _only_conditions(only)
+    return [r for r in runs if all(k not in known or str(getattr(r, known[k])) in v for k, v in conds.items())]
 
 
 def parse_seeds(text: str | None) -> list[int] | None:

@@ -264,7 +264,7 @@ def test_missing_snapshots_are_a_clear_error(tmp_path, monkeypatch):
 
 
 def test_cli_generate_and_list_show_all_builtin_sets(shipped, monkeypatch):
-    from ocean_bench import cli_data
+    from ocean_bench.cli import data as cli_data
 
     monkeypatch.setattr(cli_data.console, "width", 250)
     res = CliRunner().invoke(app, ["data", "generate", "hopper-medium-v2", "--size", "1500"])

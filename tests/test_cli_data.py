@@ -5,8 +5,8 @@ import pytest
 from h5_fixtures import FileServer, closed_port_url, d4rl_arrays, minari_episodes, write_d4rl, write_minari
 from typer.testing import CliRunner
 
-from ocean_bench import cli_data
 from ocean_bench.cli import app
+from ocean_bench.cli import data as cli_data
 from ocean_bench.data.builtin import builtin_path, load_builtin
 from ocean_bench.data.d4rl import d4rl_filename, d4rl_path, load_d4rl
 from ocean_bench.data.dataset import cache_dir

@@ -20,8 +20,8 @@ must still be acyclic):
 2. ``data``, ``envs``, ``evaluate``, ``dynamics``, ``rollout``, ``profiles``, ``maze``: readers, generators,
    models; ``data`` never imports ``agents`` or anything above.
 3. ``agents``; 4. ``behaviour_policy`` (trains SAC online to make the built-in behaviour policies), ``numerics_check``,
-   ``train``; 5. ``suites``, ``estimate``, ``schedule``, ``report``, ``regress``; 6. ``cli_data``;
-   7. ``cli``.
+   ``train``; 5. ``suites``, ``estimate``, ``schedule``, ``report``, ``regress``; 6. ``cli`` (one module per
+   command group, and ``cli.common``, which they share).
 """
 
 from __future__ import annotations
@@ -44,7 +44,6 @@ LAYERS = (
     ("ocean_bench.behaviour_policy", "ocean_bench.train", "ocean_bench.plugin_check", "ocean_bench.numerics_check"),
     ("ocean_bench.suites", "ocean_bench.estimate", "ocean_bench.schedule", "ocean_bench.report",
      "ocean_bench.regress"),
-    ("ocean_bench.cli_data",),
     ("ocean_bench.cli",),
 )
 
@@ -200,8 +199,7 @@ def test_store_tasks_and_nn_are_leaves(graph):
 
 
 def test_data_does_not_import_agents_or_above(graph):
-    banned = ("ocean_bench.agents", "ocean_bench.train", "ocean_bench.behaviour_policy", "ocean_bench.cli",
-              "ocean_bench.cli_data")
+    banned = ("ocean_bench.agents", "ocean_bench.train", "ocean_bench.behaviour_policy", "ocean_bench.cli")
     data = [m for m in graph if m == "ocean_bench.data" or m.startswith("ocean_bench.data.")]
     bad = sorted(f"{a} -> {b}" for a in data for b in graph[a] if any(b == p or b.startswith(p + ".") for p in banned))
     assert not bad, f"ocean_bench.data imports above its layer: {bad}"

@@ -223,7 +223,7 @@ def test_plugin_parameters_from_suite_tables_and_the_cli(example, tmp_path):
         _one_line_error(runner.invoke(app, ["run", "single", "--profile", "test", "--results", str(res), *args]),
                         needles)
     assert not res.exists()
-    from ocean_bench.cli import plugin_params
+    from ocean_bench.cli.common import plugin_params
 
     assert plugin_params("rollout", "typed", ["k=4", "flag=true", "word=b"]) == (("k", 4), ("flag", True),
                                                                                  ("word", "b"))
@@ -432,6 +432,55 @@ def test_a_failed_run_keeps_its_traceback_and_status_errors_prints_it(tmp_path, 
         assert "failed hopper-random-mopo-fx_raising-s0" in full.output
         assert "Traceback (most recent call last)" in full.output
         assert "brokenplug.py\", line" in full.output and 'raise RuntimeError("the strategy broke")' in full.output
+    finally:
+        monkeypatch.undo()
+        reset_plugins()
+
+
+def test_a_plugin_that_stops_importing_leaves_status_and_regress_to_the_other_cells(tmp_path, monkeypatch):
+    """A suite of MOPO and MOPO+plugin trained and its baseline written; then the plugin's import fails.
+    ``status`` and ``regress`` show the MOPO cell as before and the plugin's cell with its one-line problem
+    (regress: not judged, so the check fails); ``run suite`` still refuses the suite in one line."""
+    use_plugins(monkeypatch, tmp_path / "site", {"fixture-plugins": {
+        "ocean_bench.rollouts": {"fx_cautious": "ocean_bench_examples.cautious:CautiousRollout"}}})
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path / "site"), str(EXAMPLES),
+                                                      os.environ.get("PYTHONPATH", "")]))
+    try:
+        suite = _suite(tmp_path, '[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\n'
+                                 'rollout = ["mbpo", "fx_cautious"]\n"rollout.fx_cautious.quantile" = 0.3\n')
+        res, base = tmp_path / "res", tmp_path / "base.parquet"
+        common = ["--results", str(res)]
+        out = runner.invoke(app, ["run", "suite", str(suite), *common, "--threads", "1"])
+        assert out.exit_code == 0, out.output
+        out = runner.invoke(app, ["regress", str(suite), *common, "--baseline", str(base), "--update-baseline"])
+        assert out.exit_code == 0, out.output
+        eps = next((tmp_path / "site").glob("fixture_plugins-*.dist-info")) / "entry_points.txt"
+        eps.write_text("[ocean_bench.rollouts]\nfx_cautious = failplug:Thing\n")
+        reset_plugins()
+        env = {"COLUMNS": "400"}
+        problem = "rollout plugin 'fx_cautious' (fixture-plugins 1.0, failplug:Thing) failed to import: ImportError"
+
+        st = runner.invoke(app, ["status", str(suite), *common], env=env)
+        assert st.exit_code == 0, st.output
+        rows = [ln.replace(" ", "") for ln in st.output.splitlines() if "hopper-random-v2" in ln]
+        assert any("│mopo│mbpo│" in r and "│1│" in r for r in rows), st.output
+        assert any("│mopo│fx_cautious│" in r and problem.replace(" ", "") in r for r in rows), st.output
+        assert "1 done, 0 running, 0 interrupted, 0 failed, 0 damaged, 0 missing" in st.output
+        assert "1 run(s) of 1 cell(s) not read: their plugin cannot be used here" in " ".join(st.output.split())
+        only = runner.invoke(app, ["status", str(suite), *common, "--only", "rollout=mbpo"], env=env)
+        assert only.exit_code == 0 and "fx_cautious" not in only.output, only.output
+
+        rg = runner.invoke(app, ["regress", str(suite), *common, "--baseline", str(base)], env=env)
+        assert rg.exit_code == 1, rg.output
+        text = " ".join(rg.output.split())
+        assert f"plugin unusable ({problem}" in text, rg.output
+        assert ("1 of 2 cells within tolerance (1 judged exactly, 0 by the statistical tolerance, 1 not judged: "
+                "their plugin cannot be used here)") in text, rg.output
+        rg = runner.invoke(app, ["regress", str(suite), *common, "--baseline", str(base), "--only",
+                                 "rollout=fx_cautious"], env=env)
+        assert rg.exit_code == 1 and "0 of 1 cells within tolerance" in " ".join(rg.output.split()), rg.output
+
+        _one_line_error(runner.invoke(app, ["run", "suite", str(suite), *common]), [str(suite), problem])
     finally:
         monkeypatch.undo()
         reset_plugins()

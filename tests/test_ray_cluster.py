@@ -317,13 +317,14 @@ def test_the_dry_run_counts_the_gpu_hours_the_tasks_hold(tmp_path, monkeypatch):
 
     from typer.testing import CliRunner
 
-    from ocean_bench import cli as cli_mod
     from ocean_bench import estimate
+    from ocean_bench.cli import app
+    from ocean_bench.cli import run as cli_mod
 
     monkeypatch.setattr(estimate, "measured_rates", lambda *a, **k: collections.defaultdict(lambda: 100.0))
     monkeypatch.setattr(cli_mod, "_rates_here", lambda *a: True)
     base = ["run", "suite", _suite(tmp_path), "--profile", "paper", "--dry-run", "--backend", "ray", "--device", "cuda"]
-    out = CliRunner().invoke(cli_mod.app, [*base, "--gpus-per-run", "0.5"], env={"COLUMNS": "300"})
+    out = CliRunner().invoke(app, [*base, "--gpus-per-run", "0.5"], env={"COLUMNS": "300"})
     assert out.exit_code == 0, out.output
     hours = float(re.search(r"estimated ([\d.]+) GPU-hours", out.output).group(1))
     held = float(re.search(r"--gpus-per-run 0.5: each population's Ray task holds 0.5 GPU while it trains, "

@@ -423,7 +423,7 @@ def test_status_refuses_an_only_that_matches_nothing(tmp_path):
 def test_into_a_log_tables_keep_their_width_and_the_progress_line_comes_only_on_change(tmp_path, monkeypatch):
     """Output that is not a terminal: no wrapping at rich's 80 columns, and a progress line only when it says
     something new (a smoke log held the same line 14 times)."""
-    import ocean_bench.cli as cli_mod
+    import ocean_bench.cli.run as cli_mod
 
     env = {k: v for k, v in os.environ.items() if k != "COLUMNS"}
     listing = subprocess.run([sys.executable, "-m", "ocean_bench.cli", "data", "list"], env=env,

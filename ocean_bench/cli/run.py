@@ -1,10 +1,9 @@
-"""The ``ocean-bench`` command line. Thin: parse, call, print."""
+"""``ocean-bench run``: train one run, or every run of a suite (its dry run: the matrix and its cost)."""
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import math
 import os
 import shlex
 import signal
@@ -23,27 +22,21 @@ from rich.progress import (
 )
 
 from ocean_bench import OceanBenchError
-from ocean_bench.cli_data import console, data_app, err_console
+from ocean_bench.cli.common import (
+    NUMERICS_HELP,
+    app,
+    cell_label,
+    console,
+    data_changed,
+    fail,
+    load_specs,
+    plugin_params,
+    warn,
+)
 
-app = typer.Typer(help="OCEAN benchmark harness: model-based offline RL runs, reports and regression checks.",
-                  no_args_is_help=True, add_completion=False)
 run_app = typer.Typer(help="Train runs.", no_args_is_help=True)
+
 app.add_typer(run_app, name="run")
-app.add_typer(data_app, name="data")
-
-
-NUMERICS_HELP = ("Numeric path: default (the libraries pick by CPU) | portable (MKL, ATen and oneDNN pinned to "
-                 "AVX2 and one torch thread unless asked: the same numbers on every x86-64 CPU with AVX2).")
-
-
-def _fail(exc: Exception) -> None:
-    """One line on stderr (the text printed as it is, never read as markup), exit code 2."""
-    err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
-    raise typer.Exit(2)
-
-
-def _warn(line: str) -> None:
-    err_console.print(f"[yellow]warning:[/] {escape(line)}", highlight=False, soft_wrap=True)
 
 
 def _number_or(value: str, word: str, name: str) -> float | str:
@@ -98,7 +91,7 @@ def run_single(
     try:
         num.apply(numerics)  # before torch loads
     except OceanBenchError as exc:
-        _fail(exc)
+        fail(exc)
     from ocean_bench.config import AgentConfig, DataSpec, DynamicsConfig, RolloutConfig, RunSpec, override
     from ocean_bench.data.tasks import is_minari_id
     from ocean_bench.profiles import apply_profile
@@ -127,7 +120,7 @@ def run_single(
         check_data([spec])
         check_writable(results, spec.suite)
     except OceanBenchError as exc:
-        _fail(exc)
+        fail(exc)
     console.print(f"[bold]{spec.run_id}[/]  " + escape(f"task={task} algo={algo} rollout={spec.rollout_name} "
                                                           f"profile={profile}"))
     console.print(escape(settings_line(spec)), highlight=False, soft_wrap=True)
@@ -149,7 +142,7 @@ def run_single(
         try:
             df = run(spec, results, progress)
         except OceanBenchError as exc:
-            _fail(exc)
+            fail(exc)
         except KeyboardInterrupt:
             print(f"interrupted: {spec.run_id} keeps its last checkpoint; the same `run single` resumes it",
                   file=sys.stderr, flush=True)
@@ -161,65 +154,6 @@ def run_single(
         f"done {spec.run_id}: normalized score {last.normalized_score_mean:.1f} "
         f"(std {last.normalized_score_std:.1f}, {int(last.eval_episodes)} episodes) after {int(last.step)} steps, "
         f"{last.wall_time_s:.0f}s -> {results / spec.suite / 'runs' / (spec.run_id + '.parquet')}")
-
-
-def plugin_params(kind: str, name: str, items: list[str]) -> tuple:
-    """``--rollout-param`` / ``--agent-param`` ``KEY=VALUE`` items -> (key, value) pairs, each value
-    read as its parameter's type; checked (names, types, ranges) when the config is built."""
-    from ocean_bench import plugins
-    from ocean_bench.config import ALGOS, ROLLOUTS, find_plugin
-
-    if not items:
-        return ()
-    flag = f"--{kind}-param"
-    if name in (ROLLOUTS if kind == "rollout" else ALGOS):
-        raise OceanBenchError(f"{flag}: {kind} {name!r} is built in and takes no plugin parameters")
-    cls = plugins.load(find_plugin(kind, name))
-    hints = plugins.param_hints(cls) if plugins.param_fields(cls) else {}
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise OceanBenchError(f"{flag} expects KEY=VALUE, got {item!r}")
-        out[key] = plugins.parse_value(value, hints[key]) if key in hints else value
-    return tuple(out.items())
-
-
-def data_changed(results: Path, specs) -> list[str]:
-    """One line per task whose done runs (``specs``) on a local D4RL or Minari dataset were trained on
-    data of another fingerprint than the dataset there now (replaced under the same id). A dataset that
-    is not there is not looked for: reading a store never needs the data."""
-    from ocean_bench.config import DataSpec
-    from ocean_bench.data import load_dataset
-    from ocean_bench.data.d4rl import d4rl_path
-    from ocean_bench.data.minari import minari_present
-    from ocean_bench.store import DamagedRun, read_manifest
-
-    by_data: dict[tuple[str, str], list] = {}
-    for sp in specs:
-        if sp.data.source in ("minari", "d4rl"):
-            by_data.setdefault((sp.data.task, sp.data.source), []).append(sp)
-    lines = []
-    for (task, source), group in sorted(by_data.items()):
-        try:
-            if not (minari_present(task) if source == "minari" else d4rl_path(task).exists()):
-                continue
-            now = load_dataset(DataSpec(task=task, source=source)).fingerprint
-        except OceanBenchError:
-            continue  # damaged data: the run that needs them says so
-        old = []
-        for sp in group:
-            try:
-                fp = ((read_manifest(results, sp.suite, sp.run_id) or {}).get("data") or {}).get("fingerprint")
-            except DamagedRun:
-                continue
-            if isinstance(fp, str) and fp != now:
-                old.append(fp)
-        if old:
-            lines.append(f"{len(old)} done run(s) of {task} ({source}) were trained on data of fingerprint "
-                         f"{', '.join(sorted(set(old)))}; the dataset there now has {now}: their numbers are of "
-                         f"the old data (move their files aside to train them on these)")
-    return lines
 
 
 #: the most Ray workers and CPUs per task (a cluster's cores are not this machine's)
@@ -276,28 +210,6 @@ def settings_line(spec) -> str:
     return f"{spec.data.task} {a.algo}: " + ", ".join(f"{k} {st[k]}" for k in keys) + f" ({where})"
 
 
-def _cell_label(spec) -> str:
-    """The variant part of a cell: rollout params that differ from the defaults."""
-    from ocean_bench.config import RolloutConfig
-
-    default = RolloutConfig()
-    diffs = [f"{k}={getattr(spec.rollout, k)}" for k in ("n", "delta", "u_T", "selection", "estimator", "lam")
-             if getattr(spec.rollout, k) != getattr(default, k)]
-    # a plugin's parameters other than its defaults
-    diffs += [part for label in (spec.algo_label, spec.rollout_label) for part in label.split(" ")[1:]]
-    return " ".join(diffs)
-
-
-def _load(suite: str, profile: str | None, seeds: str | None, only: list[str] | None, reading: bool = False):
-    from ocean_bench.suites import filter_specs, load_suite, parse_seeds
-
-    s = load_suite(suite, profile=profile, seeds=parse_seeds(seeds), reading=reading)
-    specs = filter_specs(s.specs, only or [])
-    if not specs:  # a typo in --only must not read as "nothing to do" or an empty table
-        raise OceanBenchError(f"suite {s.name}: no run matches --only {' '.join(only or [])}")
-    return s, specs
-
-
 @run_app.command("suite")
 def run_suite(
     suite: str = typer.Argument(..., help="Suite name (suites/<name>.toml) or a path to a suite file."),
@@ -345,7 +257,7 @@ def run_suite(
             raise OceanBenchError(f"unknown backend {backend!r}; valid: local, ray")
         # on Ray the GPUs are the workers' (the driver may have none): a CUDA device is checked there
         with devices_elsewhere() if backend == "ray" else contextlib.nullcontext():
-            s, specs = _load(suite, profile, seeds, only)
+            s, specs, _ = load_specs(suite, profile, seeds, only)
             if device is not None:
                 specs = [dataclasses.replace(sp, device=device) for sp in specs]
         check_machine_bounds(backend, workers, threads)
@@ -353,7 +265,7 @@ def run_suite(
         k = _population_size(population)
         specs = _with_numerics(specs, numerics)
     except OceanBenchError as exc:
-        _fail(exc)
+        fail(exc)
     if dry_run:
         import torch
 
@@ -368,14 +280,14 @@ def run_suite(
         finally:
             torch.set_num_threads(before)
         if backend == "local" and threads is not None and workers * threads > (os.cpu_count() or 1):
-            _warn(f"--workers {workers} x --threads {threads} = {workers * threads} threads on "
+            warn(f"--workers {workers} x --threads {threads} = {workers * threads} threads on "
                   f"{os.cpu_count() or 1} cores: the machine is oversubscribed (a step can be many times slower); "
                   f"use --threads {max(1, (os.cpu_count() or 1) // workers)}")
         return
     states = {sp.run_id: run_state(results, sp) for sp in specs}
     todo = [sp for sp in specs if states[sp.run_id].state != "done"]
     for line in data_changed(results, [sp for sp in specs if states[sp.run_id].state == "done"]):
-        _warn(line)
+        warn(line)
     try:
         check_data(todo)
         if todo:  # a store whose runs are all done is only read: it may be read-only
@@ -383,17 +295,17 @@ def run_suite(
         for sp in todo:
             if states[sp.run_id].state == "damaged":
                 dest = move_aside(results, sp.suite, sp.run_id)
-                _warn(f"{states[sp.run_id].error}: moved its files to {dest}; training {sp.run_id} again")
+                warn(f"{states[sp.run_id].error}: moved its files to {dest}; training {sp.run_id} again")
     except OceanBenchError as exc:
-        _fail(exc)
+        fail(exc)
     except OSError as exc:
-        _fail(OceanBenchError(f"cannot move a damaged run aside in {results} ({exc.strerror}: {exc.filename})"))
+        fail(OceanBenchError(f"cannot move a damaged run aside in {results} ({exc.strerror}: {exc.filename})"))
     # a run that resumes or is trained again keeps its recorded grouping and thread count by default
     pops, regrouped = recorded_populations(results, group_populations(todo, k), explicit=k is not None)
     pop_threads, rethreaded = plan_threads(results, pops, threads, threads_per_worker(workers),
                                            max_threads=(os.cpu_count() or 1) if backend == "local" else None)
     for line in regrouped + rethreaded + plugin_warnings(results, todo):
-        _warn(line)
+        warn(line)
     paths = sorted({sp.numerics for sp in specs})
     console.print(f"suite [bold]{escape(s.name)}[/] ({s.profile} profile, {'/'.join(paths)} numerics): "
                   f"{len(specs)} runs, "
@@ -538,7 +450,7 @@ def _run_with_progress(pops, results: Path, backend: str, workers: int, address:
 
             return run_local(pops, results, workers=workers, threads=threads, on_event=on_event, poll=poll)
         except OceanBenchError as exc:
-            _fail(exc)
+            fail(exc)
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (the local backend turns it into this)
             print(f"interrupted: {counts['done']} runs finished and kept; `run suite` again resumes the rest "
                   "from their checkpoints", file=sys.stderr, flush=True)
@@ -569,7 +481,7 @@ def _print_matrix(s, specs, pops: list[list], gpus_per_run: float | None = None)
 
     cells: dict[tuple, list] = {}
     for sp in specs:
-        cells.setdefault((sp.data.task, sp.agent.algo, sp.rollout_name, _cell_label(sp)), []).append(sp)
+        cells.setdefault((sp.data.task, sp.agent.algo, sp.rollout_name, cell_label(sp)), []).append(sp)
     size = {sp.run_id: len(pop) for pop in pops for sp in pop}
     first = {pop[0].run_id for pop in pops}
     table = Table(title=escape(f"{s.name}: {s.description} [{s.profile} profile]"))
@@ -649,371 +561,3 @@ def _print_missing_minari(specs) -> None:
         for did in missing:
             console.print(escape(f"  ocean-bench data fetch {did}"), highlight=False, soft_wrap=True)
 
-
-@app.command("status")
-def status(
-    suite: str = typer.Argument(..., help="Suite name or path."),
-    profile: str = typer.Option(None),
-    seeds: str = typer.Option(None),
-    only: list[str] = typer.Option(None),
-    results: Path = typer.Option(Path("results")),
-    show_errors: bool = typer.Option(False, "--errors", help="After the table, each run that failed, was interrupted "
-                                "or is damaged: its error, and for a failure the last frames of its traceback."),
-) -> None:
-    """Per cell of the suite: how many seeds are done / running / interrupted / failed / damaged / missing."""
-    from rich.table import Table
-
-    from ocean_bench.record import describe_mixed, distinct
-    from ocean_bench.schedule import STATES, run_records, run_state
-
-    try:
-        s, specs = _load(suite, profile, seeds, only, reading=True)
-    except OceanBenchError as exc:
-        _fail(exc)
-    cells: dict[tuple, list] = {}
-    records: dict[tuple, list] = {}
-    for sp in specs:
-        key = (sp.data.task, sp.agent.algo, sp.rollout_name, _cell_label(sp))
-        cells.setdefault(key, []).append(state := run_state(results, sp))
-        if state.state == "done":
-            records.setdefault(key, []).extend(run_records(results, sp))
-    table = Table(title=escape(f"{s.name} [{s.profile} profile] in {results}"))
-    for col in ("task", "algo", "rollout", "params", *STATES, "last error"):
-        table.add_column(col)
-    totals = dict.fromkeys(STATES, 0)
-    for key, states in cells.items():
-        n = {st: sum(r.state == st for r in states) for st in STATES}
-        for st in STATES:
-            totals[st] += n[st]
-        errors = [r.error for r in states if r.error]
-        table.add_row(*(escape(str(k)) for k in key), *(str(n[st]) if n[st] else "" for st in STATES),
-                      escape(errors[-1]) if errors else "")
-    console.print(table)
-    console.print(", ".join(f"{totals[st]} {st}" for st in STATES))
-    done = {r.run_id for states in cells.values() for r in states if r.state == "done"}
-    for line in data_changed(results, [sp for sp in specs if sp.run_id in done]):
-        _warn(line)
-    for states in cells.values():  # a done run with a file the report cannot use (its state samples)
-        for r in states:
-            if r.state == "done" and r.error:
-                _warn(r.error)
-    for key, recs in records.items():
-        if mixed := distinct(recs):
-            _warn(f"cell {' '.join(k for k in key if k)}: its done runs ran under different records "
-                  f"({describe_mixed(mixed)}); a run id's numbers are bit-identical only under one record")
-    if show_errors:
-        _print_errors(results, specs, [r for states in cells.values() for r in states])
-
-
-def _print_errors(results: Path, specs: list, states: list) -> None:
-    """``status --errors``: per run that failed, was interrupted or is damaged, its error line and, for a
-    failure, the traceback its manifest kept."""
-    from ocean_bench.store import DamagedRun, read_manifest
-
-    by_id = {sp.run_id: sp for sp in specs}
-    bad = [r for r in states if r.state in ("failed", "interrupted", "damaged")]
-    if not bad:
-        console.print("no run failed, was interrupted or is damaged")
-    for r in bad:
-        console.print(escape(f"\n{r.state} {r.run_id}: {r.error or ''}"), highlight=False, soft_wrap=True)
-        try:
-            tb = (read_manifest(results, by_id[r.run_id].suite, r.run_id) or {}).get("traceback")
-        except (DamagedRun, OceanBenchError):
-            tb = None
-        if isinstance(tb, str) and tb.strip():
-            console.print(escape(tb.rstrip()), highlight=False, soft_wrap=True)
-
-
-@app.command("regress")
-def regress(
-    suite: str = typer.Argument(..., help="Suite name or path (its runs are compared)."),
-    baseline: Path = typer.Option(..., help="Baseline Parquet file, e.g. baselines/ci.parquet."),
-    results: Path = typer.Option(Path("results")),
-    profile: str = typer.Option(None),
-    seeds: str = typer.Option(None),
-    only: list[str] = typer.Option(None, help="Judge only runs matching key=value (task=, algo=, rollout=...; "
-                                              "a key given twice: either value); with --update-baseline: "
-                                              "the baseline of those runs."),
-    abs_floor: float = typer.Option(2.0, help="Smallest tolerance, in normalized score points."),
-    alpha: float = typer.Option(0.05, help="Two-sided level of the Welch interval on the difference of means."),
-    junit: Path = typer.Option(None, help="Also write a JUnit XML report here."),
-    update_baseline: bool = typer.Option(False, "--update-baseline", help="Write the baseline from current results."),
-) -> None:
-    """Compare the suite's final scores with a baseline. Exit 0: every cell within tolerance; 1: a cell's
-    verdict is not ok; 2: a usage error, or a file it could not read (the baseline, a damaged run)."""
-    import pandas as pd
-    from rich.table import Table
-
-    from ocean_bench import regress as rg
-    from ocean_bench.config import check_range
-    from ocean_bench.store import DamagedRun, read_run, run_path
-
-    try:
-        check_range("--abs-floor", abs_floor, ">= 0")
-        check_range("--alpha", alpha, "(0, 1)")
-        s, specs = _load(suite, profile, seeds, only, reading=True)
-        frames, missing, damaged = [], 0, []
-        for sp in specs:
-            f = run_path(results, sp.suite, sp.run_id)
-            if not f.exists():
-                missing += 1
-                continue
-            try:
-                frames.append(read_run(f))
-            except DamagedRun as exc:
-                damaged.append(sp.run_id)
-                _warn(f"{exc}; left out")
-        current = rg.final_scores(pd.concat(frames) if frames else pd.DataFrame())
-        if update_baseline:
-            if missing or damaged:
-                raise OceanBenchError(f"{missing + len(damaged)} of {len(specs)} runs of suite {s.name} have no "
-                                      f"readable results in {results}; run the suite first")
-            _write_out(baseline, "baseline", lambda: rg.write_baseline(current, baseline))
-            console.print(escape(f"baseline {baseline}: {len(current)} runs in {current.groupby(rg.CELL).ngroups} "
-                                 f"cells"))
-            return
-        base = rg.read_baseline(baseline)
-        ours = rg.baseline_cells(base, {rg.cell_of(sp) for sp in specs})
-        if ours.empty and not only:  # another suite's baseline: every cell would read as missing
-            raise OceanBenchError(f"baseline {baseline} has no cell of suite {s.name}: its runs are of profile "
-                                  f"{', '.join(sorted(base['profile'].astype(str).unique()))} on "
-                                  f"{', '.join(sorted(base['task'].astype(str).unique()))}; pass suite {s.name}'s "
-                                  "own baseline")
-        if only:  # judge the baseline's cells that --only selects
-            base = ours
-    except OceanBenchError as exc:
-        _fail(exc)
-    verdicts = rg.compare(base, current, abs_floor=abs_floor, alpha=alpha)
-    if not verdicts:
-        _fail(OceanBenchError(f"baseline {baseline} has no cell to judge" +
-                              (f" among the runs --only {' '.join(only)} selects" if only else "")))
-    if junit is not None:
-        try:
-            _write_out(junit, "JUnit report", lambda: (junit.parent.mkdir(parents=True, exist_ok=True),
-                                                       junit.write_text(rg.junit_xml(verdicts, s.name))))
-        except OceanBenchError as exc:
-            _fail(exc)
-    modes = {v.mode for v in verdicts}
-    rule = {"exact": "exact where the runs have the baseline's record",
-            "statistical": f"max({abs_floor}, Welch {1 - alpha:.0%})" + (" elsewhere" if len(modes) > 1 else "")}
-    table = Table(title=escape(f"regress {s.name} vs {baseline} (tolerance: "
-                               + "; ".join(rule[m] for m in sorted(modes)) + ")"))
-    # the explored fraction (baseline -> current) only where a cell's rollouts explore
-    explored = any(v.explored_baseline > 0 or v.explored_current > 0 for v in verdicts)
-    for col in ("cell", "seeds", "baseline", "current", "delta", "tolerance", *(["explored"] * explored), "verdict"):
-        table.add_column(col)
-    colour = {"ok": "green", "improved": "yellow", "config changed": "yellow"}
-    for v in verdicts:
-        frac = "" if math.isnan(v.explored_baseline) else f"{v.explored_baseline:.2f}>{v.explored_current:.2f}"
-        table.add_row(escape(v.label()), f"{v.n_current}/{v.n_baseline}", f"{v.baseline_mean:.2f}",
-                      f"{v.current_mean:.2f}", f"{v.delta:+.2f}",
-                      "exact" if v.mode == "exact" else f"{v.tolerance:.2f}", *([frac] * explored),
-                      f"[{colour.get(v.verdict, 'red')}]{escape(v.verdict)}[/]"
-                      + (escape(f" ({v.why})") if v.mode == "exact" and v.why else ""))
-    console.print(table)
-    bad = [v for v in verdicts if not v.ok]
-    missing = sum(v.verdict == "missing" for v in verdicts)
-    exact = sum(v.mode == "exact" and v.verdict != "missing" for v in verdicts)
-    console.print(f"{len(verdicts) - len(bad)} of {len(verdicts)} cells within tolerance ({exact} judged exactly, "
-                  f"{len(verdicts) - exact - missing} by the statistical tolerance"
-                  + (f", {missing} missing: not judged" if missing else "") + ")")
-    whys = {}
-    for v in verdicts:
-        if v.mode == "statistical" and v.why and v.verdict != "missing":
-            whys.setdefault(v.why, []).append(v)
-    for why, cells in whys.items():
-        console.print(escape(f"statistical, not exact, for {len(cells)} cell(s): {why}"))
-    if damaged:
-        _fail(OceanBenchError(f"{len(damaged)} run file(s) of suite {s.name} could not be read (named above); "
-                              f"no verdict on them: rerun `ocean-bench run suite {shlex.quote(suite)}` to retrain "
-                              "them"))
-    if bad:
-        raise typer.Exit(1)
-
-
-def _write_out(path: Path, what: str, write) -> None:
-    """``write()``, with an unwritable ``path`` turned into one line naming it."""
-    try:
-        write()
-    except OSError as exc:
-        raise OceanBenchError(f"cannot write the {what} {path} ({exc.strerror or type(exc).__name__})") from None
-
-
-@app.command("report")
-def report(
-    suite: str = typer.Argument(..., help="Suite name (suites/<name>.toml) or a path to a suite file; its results "
-                                          "are <results>/<name>/."),
-    results: Path = typer.Option(Path("results"), help="Results root."),
-    out: Path = typer.Option(Path("reports"), help="Reports root; files go to <out>/<suite>/."),
-    profile: str = typer.Option(None, help="Report only runs of this profile (needed when the store mixes them)."),
-) -> None:
-    """Tables (Markdown, LaTeX), figures (PNG, SVG) and one HTML page from the store, next to the paper's numbers."""
-    from ocean_bench.report import write_report
-
-    try:
-        files = write_report(results, suite, out, profile=profile, warn=_warn)
-    except OceanBenchError as exc:
-        _fail(exc)
-    except OSError as exc:
-        _fail(OceanBenchError(f"cannot write the report to {out} ({exc.strerror}: {exc.filename})"))
-    for f in files:
-        console.print(escape(str(f)), highlight=False, soft_wrap=True)
-
-
-@app.command("plugins")
-def plugins_cmd(
-    check: str = typer.Option(None, metavar="NAME", help="Run the rules every built-in passes (seed p of a "
-                              "population as alone; no host reads in a rollout; a resume gives the same "
-                              "numbers) on plugin NAME, and print which hold."),
-    param: list[str] = typer.Option(None, metavar="KEY=VALUE", help="With --check: a parameter of the plugin "
-                                    "(repeatable; default: its defaults)."),
-) -> None:
-    """The installed plugins (entry points ocean_bench.rollouts and ocean_bench.agents): name, kind,
-    distribution and version, parameters with defaults, and the --check status. A plugin that cannot be
-    used is listed with its error; it fails only the runs that use it."""
-    from rich.table import Table
-
-    from ocean_bench import plugins
-    from ocean_bench.config import ALGOS, ROLLOUTS, check_like
-    from ocean_bench.plugin_check import RULES, read_status, run_check
-
-    if check is not None:
-        try:
-            kinds = [k for k in plugins.GROUPS if any(p.name == check for p in plugins.declared(k))]
-            params = plugin_params(kinds[0], check, param or []) if kinds else ()
-            kind, outcome = run_check(check, params)
-        except OceanBenchError as exc:
-            _fail(exc)
-        for rule in RULES:
-            ok = outcome[rule] == "pass"
-            console.print(f"[{'green' if ok else 'red'}]{'holds' if ok else 'fails'}[/] {rule}"
-                          + ("" if ok else escape(f": {outcome[rule][len('fail: '):]}")), highlight=False,
-                          soft_wrap=True)
-        held = sum(v == "pass" for v in outcome.values())
-        console.print(escape(f"{kind} plugin {check}: {held} of {len(RULES)} rules hold"))
-        if held < len(RULES):
-            raise typer.Exit(1)
-        return
-    status = read_status()
-    table = Table(title="ocean-bench plugins")
-    for col in ("name", "kind", "distribution", "parameters (defaults)", "check", "problem"):
-        table.add_column(col, overflow="fold")
-    rows = 0
-    for kind in plugins.GROUPS:
-        for p in plugins.declared(kind):
-            rows += 1
-            problem, params, checked = "", "", "not run"
-            try:
-                plugins.find(kind, p.name, ROLLOUTS if kind == "rollout" else ALGOS)  # a duplicate, a built-in's name
-                cls = plugins.load(p)
-                if kind == "agent":
-                    check_like(p)
-                params = ", ".join(f"{k}={v!r}" for k, v in plugins.param_defaults(cls).items()) or "none"
-                rec = status.get(f"{kind}:{p.name}")
-                if rec:
-                    held = sum(v == "pass" for v in rec["rules"].values())
-                    fresh = (rec.get("identity"), rec.get("source_sha256")) == (p.identity,
-                                                                                plugins.source_digest(cls))
-                    checked = f"{held}/{len(rec['rules'])} hold" + ("" if fresh else " (for other code: run again)")
-            except OceanBenchError as exc:
-                problem = str(exc)
-            table.add_row(escape(p.name), kind, escape(p.identity), escape(params), checked, escape(problem))
-    if not rows:
-        console.print("no plugins installed (entry-point groups: " + ", ".join(plugins.GROUPS.values()) + ")")
-        return
-    console.print(table)
-
-
-#: the largest ``bench --population`` (its networks are allocated at once)
-MAX_BENCH_POPULATION = 1024
-
-
-@app.command("bench")
-def bench(
-    seconds: float = typer.Option(0.7, help="Measuring time per item, in 5 windows whose median counts."),
-    population: int = typer.Option(8, help="The population size measured beside P = 1 (CUDA: twice this)."),
-    numerics: str = typer.Option("default", help="The numeric path measured: default | portable (measured in a "
-                                 "child process on that path, at one torch thread)."),
-    compare_numerics: bool = typer.Option(False, "--compare-numerics", help="Measure the default and the portable "
-                                          "path side by side, both at the portable path's one torch thread, and "
-                                          "print each rate's portable/default ratio."),
-) -> None:
-    """Throughput on this machine (CPU, and CUDA when present): agent updates in seed-steps/s for a
-    single seed and for a population (seeds batched in one process); OfflineRL-Kit's reference rates
-    beside them (issue 10's measurement on a 2-core CPU, not this run's: no ratio is taken)."""
-    import torch
-    from rich.table import Table
-
-    from ocean_bench.config import check_range
-    from ocean_bench.estimate import HIGH_LOAD, REFERENCE, keep_rates, load_per_core, measured_rates_on, rates_path
-    from ocean_bench.numerics import PORTABLE_THREADS, check_cpu, check_name
-
-    try:
-        check_range("--seconds", seconds, "> 0")
-        check_range("--population", population, f"[1, {MAX_BENCH_POPULATION}]")
-        check_name(numerics)
-        if numerics == "portable" or compare_numerics:
-            check_cpu()
-    except OceanBenchError as exc:
-        _fail(exc)
-    paths = ["default", "portable"] if compare_numerics else [numerics]
-    if "portable" in paths:  # the same thread count on both sides of a ratio, and in the kept rates' key
-        torch.set_num_threads(PORTABLE_THREADS)
-    columns = [("cpu", p, path) for p in (1, population) for path in paths]
-    if torch.cuda.is_available():
-        columns += [("cuda", 1, "default"), ("cuda", 2 * population, "default")]
-    table = Table(title=f"ocean-bench throughput (walker2d sizes, batch 256 per seed; torch {torch.__version__}, "
-                        f"{torch.get_num_threads()} CPU threads)")
-    table.add_column("item")
-    for dev, p, path in columns:
-        table.add_column(f"{dev} P={p}" + (f" {path}" if len(paths) > 1 or path != "default" else ""))
-        if compare_numerics and path == "portable":
-            table.add_column(f"P={p} portable/default")
-    table.add_column("OfflineRL-Kit (reference, 2-core CPU, one seed)")
-    load = load_per_core()
-    rates = {(d, p, path): measured_rates_on(path, d, seconds, population=p) for d, p, path in columns}
-    load = max(load, load_per_core())
-    kept, not_kept = None, None
-    try:
-        for (d, p, path), r in rates.items():
-            kept = keep_rates(d, p, r, load, path)
-    except OSError as exc:  # a folder at the file's place, a read-only cache: the table still counts
-        not_kept = f"{rates_path()} ({exc.strerror or type(exc).__name__})"
-    labels = {"sac_steps_per_s": "SAC update, seed-steps/s",
-              "sac_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
-              "combo_steps_per_s": "COMBO update, seed-steps/s",
-              "combo_bf16_steps_per_s": "  same, bf16 hidden layers (opt-in: agent.precision)",
-              "cql_steps_per_s": "CQL update (model-free), seed-steps/s",
-              "td3bc_steps_per_s": "TD3+BC update (model-free; actor every 2nd), seed-steps/s",
-              "iql_steps_per_s": "IQL update (model-free), seed-steps/s",
-              "dynamics_steps_per_s": "dynamics training step (7 members), steps/s",
-              "dynamics_bf16_steps_per_s": "  same, bf16 matmuls (opt-in: dynamics.precision)",
-              "model_rows_per_s": "model step + uncertainty (all 7 members), rows/s",
-              "model_rows_bf16_per_s": "  same, bf16 matmuls (opt-in: rollout.model_precision)"}
-    for key, label in labels.items():
-        per_seed = key.endswith("_steps_per_s") and not key.startswith("dynamics")
-        cells = []
-        for d, p, path in columns:
-            cells.append(f"{rates[(d, p, path)][key] * (p if per_seed else 1):,.0f}")
-            if compare_numerics and path == "portable":
-                cells.append(f"{rates[(d, p, path)][key] / rates[(d, p, 'default')][key]:.2f}")
-        ref = REFERENCE.get(key.replace("_bf16", "")) if "bf16" not in key else None
-        table.add_row(label, *cells, f"{ref:,.0f}" if ref else "")
-    console.print(table)
-    if not_kept:
-        _warn(f"cannot keep these rates in {not_kept}; dry runs measure their own (load {load:.2f} per core)")
-    else:
-        console.print(escape(f"kept in {kept} for `run suite --dry-run` at {torch.get_num_threads()} torch threads "
-                             f"(load {load:.2f} per core; other population sizes are scaled from these)"),
-                      highlight=False)
-    if load >= HIGH_LOAD:
-        _warn(f"the load was high ({load:.2f} per core): these rates are low; run `ocean-bench bench` again on "
-              "an idle machine")
-
-
-def main() -> None:
-    app()
-
-
-if __name__ == "__main__":
-    main()

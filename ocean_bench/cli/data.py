@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import shlex
 import sys
 from pathlib import Path
 
 import typer
 from rich import box
-from rich.console import Console
 from rich.markup import escape
 from rich.progress import (
     BarColumn,
@@ -24,27 +22,11 @@ from rich.progress import (
 from rich.table import Table
 
 from ocean_bench import OceanBenchError, inside
+from ocean_bench.cli.common import app, console, err_console, fail, warn
 
 data_app = typer.Typer(help="List, inspect, fetch and generate datasets (D4RL files, Minari datasets, built-in).",
                        no_args_is_help=True)
-
-
-def _console(stderr: bool = False) -> Console:
-    """Rich's console for stdout (or stderr). Into a pipe or a log (not a terminal) with no ``COLUMNS``
-    set, lines are not wrapped at rich's 80 columns: tables keep their full width."""
-    stream = sys.stderr if stderr else sys.stdout
-    wide = not stream.isatty() and not os.environ.get("COLUMNS")
-    return Console(stderr=stderr, width=100_000 if wide else None)
-
-
-#: the CLI's consoles (``ocean_bench.cli`` prints through them too)
-console = _console()
-err_console = _console(stderr=True)
-
-
-def _fail(exc: Exception) -> None:
-    err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
-    raise typer.Exit(2)
+app.add_typer(data_app, name="data")
 
 
 def _builtin_summaries(task: str) -> list:
@@ -110,7 +92,7 @@ def data_list(
     try:
         recorded = recorded_fingerprints()
     except OceanBenchError as exc:
-        _fail(exc)
+        fail(exc)
     for task in all_task_names():
         info = get_task(task)
         rows: list[tuple] = []
@@ -154,7 +136,7 @@ def data_list(
     console.print(table)
     _minari_table(problems)
     for p in problems:
-        err_console.print(f"[yellow]warning:[/] {escape(p)}", highlight=False, soft_wrap=True)
+        warn(p)
 
 
 def _ref_text(ref: dict | None) -> str:
@@ -242,7 +224,7 @@ def data_info(
         info = get_task(task)
         ds = load_dataset(DataSpec(task=task, source=source, size=size), rebuild=rebuild)
     except OceanBenchError as exc:
-        _fail(exc)
+        fail(exc)
     console.print(f"[bold]{task}[/]  source={ds.source}  fingerprint={ds.fingerprint}", highlight=False)
     table = Table(show_header=True)
     for col in ("field", "shape", "dtype"):
@@ -296,7 +278,7 @@ def _print_minari(ds) -> None:
     for key in ("env_spec", "eval_env_spec"):
         console.print(escape(f"{key}: {meta.get(key)}"), highlight=False, soft_wrap=True)
     for p in problems:
-        err_console.print(f"[yellow]warning:[/] {escape(p)}", highlight=False, soft_wrap=True)
+        warn(p)
 
 
 @data_app.command("fetch")
@@ -316,14 +298,14 @@ def data_fetch(
     try:
         check_task_id(task)
     except OceanBenchError as exc:
-        _fail(exc)
+        fail(exc)
     if is_minari_id(task):
         try:
             if base_url is not None:
                 raise OceanBenchError("--base-url is for D4RL files; Minari datasets come from Minari's server")
             path = fetch_minari(task, dest)
         except OceanBenchError as exc:
-            _fail(exc)
+            fail(exc)
         console.print(f"done: {path} (minari.download_dataset)", highlight=False, soft_wrap=True)
         return
     try:
@@ -342,7 +324,7 @@ def data_fetch(
             path = fetch_d4rl(task, base_url or BASE_URL, dest,
                               progress=lambda done, total: bar.update(job, completed=done, total=total))
     except OceanBenchError as exc:
-        _fail(exc)
+        fail(exc)
     console.print(f"done: {path}", highlight=False, soft_wrap=True)
 
 
@@ -394,7 +376,7 @@ def data_export(
             lo, hi, note = ref["min"], ref["max"], f"those of the source Minari dataset {task}"
         data_dir = export_minari(ds, did, root, env.env_id, env.kwargs, (lo, hi), note, author, author_email)
     except OceanBenchError as exc:
-        _fail(exc)
+        fail(exc)
     except KeyboardInterrupt:
         err_console.print(escape(f"interrupted: nothing was written at {root / did}" if did else
                                  "interrupted before anything was written"), highlight=False, soft_wrap=True)
@@ -451,13 +433,13 @@ def data_generate(
         check_range("--seed", seed, RANGES["data.seed"])
         tasks = all_task_names() if task == "all" else [get_task(task).name]
     except OceanBenchError as exc:
-        _fail(exc)
+        fail(exc)
     skipped = 0
     for name in tasks:
         missing = builtin_missing(name)
         if missing is not None:
             if task != "all":
-                _fail(OceanBenchError(missing))
+                fail(OceanBenchError(missing))
             err_console.print(f"[yellow]skipped:[/] {escape(missing)}", highlight=False, soft_wrap=True)
             skipped += 1
             continue
@@ -473,7 +455,7 @@ def data_generate(
                 builtin.record_fingerprint(path, ds)
             status = builtin.FINGERPRINT_STATUS[builtin.fingerprint_matches(path, ds)]
         except OceanBenchError as exc:
-            _fail(exc)
+            fail(exc)
         scores = info.scored_with(ds.meta.get("score_reference")).normalize(ds.episode_returns())
         console.print(f"{name}: {'cached' if cached else 'generated'}  {len(ds):,} transitions  "
                       f"{len(scores):,} episodes  normalized score {scores.mean():.1f}  fingerprint {ds.fingerprint} "
@@ -521,7 +503,7 @@ def data_train_behaviour(
         with bar:
             out = train_behaviour(cfg, progress)
     except OceanBenchError as exc:
-        _fail(exc)
+        fail(exc)
     hist = out["history"]
     best = max(hist, key=lambda h: h["normalized_mean"]) if hist else None
     console.print(f"done: step {out['step']:,}" + (f", best normalized {best['normalized_mean']:.1f} at step "
@@ -537,7 +519,7 @@ def _export(env: str, dest: Path | None = None, fraction: float = 1 / 3, replay_
     try:
         rec = export_behaviour(env, dest, fraction, replay_snapshots, medium_target, expert)
     except OceanBenchError as exc:
-        _fail(exc)
+        fail(exc)
     m, e = rec["medium"], rec["expert"]
     console.print(f"{env}: medium = step {m['step']:,} (stochastic {m['stochastic_normalized']:.1f}, target "
                   f"{rec['medium_target_normalized']:.1f}; deterministic {m['normalized']:.1f}), "

@@ -1,0 +1,5 @@
+"""``python -m ocean_bench.cli``."""
+
+from ocean_bench.cli import main
+
+main()

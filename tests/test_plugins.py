@@ -484,3 +484,37 @@ def test_a_plugin_that_stops_importing_leaves_status_and_regress_to_the_other_ce
     finally:
         monkeypatch.undo()
         reset_plugins()
+
+
+def test_after_a_plugin_version_changes_the_dry_run_and_run_suite_say_which_runs_are_new(tmp_path, monkeypatch):
+    """Two seeds of MOPO+plugin trained under fixture-plugins 1.0; at 1.1 their run ids are new, and both the
+    dry run and ``run suite`` say why: "2 runs new: plugin fixture-plugins 1.0 → 1.1 (rollout fx_cautious)"."""
+    from ocean_bench import estimate
+
+    monkeypatch.setattr(estimate, "rates_for_estimate", lambda dev, p, numerics="default": (FIXED_RATES, "fixed rates"))
+    use_plugins(monkeypatch, tmp_path / "site", {"fixture-plugins": {
+        "ocean_bench.rollouts": {"fx_cautious": "ocean_bench_examples.cautious:CautiousRollout"}}})
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path / "site"), str(EXAMPLES),
+                                                      os.environ.get("PYTHONPATH", "")]))
+    try:
+        suite = _suite(tmp_path, '[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\nrollout = "fx_cautious"\n')
+        suite.write_text(suite.read_text().replace("seeds = 1", "seeds = 2"))
+        common = ["--results", str(tmp_path / "res")]
+        out = runner.invoke(app, ["run", "suite", str(suite), *common, "--threads", "1"])
+        assert out.exit_code == 0 and "runs new" not in out.output, out.output
+        info = next((tmp_path / "site").glob("fixture_plugins-*.dist-info"))
+        (info / "METADATA").write_text((info / "METADATA").read_text().replace("Version: 1.0", "Version: 1.1"))
+        info.rename(info.with_name("fixture_plugins-1.1.dist-info"))
+        reset_plugins()
+        line = "2 runs new: plugin fixture-plugins 1.0 → 1.1 (rollout fx_cautious); the runs of fixture-plugins 1.0"
+        dry = runner.invoke(app, ["run", "suite", str(suite), *common, "--dry-run"], env={"COLUMNS": "400"})
+        assert dry.exit_code == 0 and line in dry.output, dry.output
+        out = runner.invoke(app, ["run", "suite", str(suite), *common, "--threads", "1", "--only", "seed=1"],
+                            env={"COLUMNS": "400"})
+        assert out.exit_code == 0, out.output
+        assert line.replace("2 runs", "1 run") in out.output and "0 already done, 1 to run" in out.output
+        again = runner.invoke(app, ["run", "suite", str(suite), *common, "--dry-run"], env={"COLUMNS": "400"})
+        assert line.replace("2 runs", "1 run") in again.output, again.output  # seed 1 is done at 1.1
+    finally:
+        monkeypatch.undo()
+        reset_plugins()

@@ -245,6 +245,7 @@ def run_suite(
     from ocean_bench.schedule import (
         group_populations,
         plan_threads,
+        plugin_changes,
         plugin_warnings,
         recorded_populations,
         run_state,
@@ -279,6 +280,8 @@ def run_suite(
             _print_matrix(s, specs, group_populations(specs, k), gpus_per_run)
         finally:
             torch.set_num_threads(before)
+        for line in plugin_changes(results, specs):
+            console.print(escape(line), highlight=False, soft_wrap=True)
         if backend == "local" and threads is not None and workers * threads > (os.cpu_count() or 1):
             warn(f"--workers {workers} x --threads {threads} = {workers * threads} threads on "
                   f"{os.cpu_count() or 1} cores: the machine is oversubscribed (a step can be many times slower); "
@@ -306,6 +309,8 @@ def run_suite(
                                            max_threads=(os.cpu_count() or 1) if backend == "local" else None)
     for line in regrouped + rethreaded + plugin_warnings(results, todo):
         warn(line)
+    for line in plugin_changes(results, todo):
+        console.print(escape(line), highlight=False, soft_wrap=True)
     paths = sorted({sp.numerics for sp in specs})
     console.print(f"suite [bold]{escape(s.name)}[/] ({s.profile} profile, {'/'.join(paths)} numerics): "
                   f"{len(specs)} runs, "

@@ -280,6 +280,52 @@ def plugin_warnings(root: Path, specs: list[RunSpec]) -> list[str]:
     return out
 
 
+def _without_plugins(config: dict) -> str:
+    """A run's config (as its manifest keeps it) without its plugins' identities, as one string."""
+    plain = json.loads(json.dumps(config, default=str))
+    for kind in ("rollout", "agent"):
+        if isinstance(plain.get(kind), dict):
+            plain[kind].pop("plugin", None)
+    return json.dumps(plain, sort_keys=True)
+
+
+def plugin_changes(root: Path, specs: list[RunSpec]) -> list[str]:
+    """Why runs are new: a line per plugin whose identity (distribution and version) is not the one
+    the store's runs of the same config were trained under, e.g. "2 runs new: plugin ocean-bench-hplug
+    0.1.0 -> 0.1.1 (rollout hplug)". ``specs``: a suite's runs; those with a manifest are not new."""
+    from collections import Counter
+
+    from ocean_bench.store import manifest_path
+
+    new = [sp for sp in specs if (sp.rollout.plugin or sp.agent.plugin)
+           and not manifest_path(root, sp.suite, sp.run_id).exists()]
+    before: dict[str, dict] = {}
+    for suite in sorted({sp.suite for sp in new}):
+        folder = Path(root) / suite / "_manifests"
+        for path in sorted(folder.glob("*.json")) if folder.is_dir() else ():
+            try:
+                config = json.loads(path.read_text()).get("config")
+            except (OSError, ValueError, AttributeError):
+                continue  # a damaged manifest: its run's own state says so
+            if isinstance(config, dict):
+                before.setdefault(_without_plugins(config), config)
+    changes: Counter = Counter()
+    for sp in new:
+        old = before.get(_without_plugins(sp.to_dict()))
+        for kind, cfg in (("rollout", sp.rollout), ("agent", sp.agent)):
+            was = ((old or {}).get(kind) or {}).get("plugin")
+            if old is not None and cfg.plugin and was != cfg.plugin:
+                name = cfg.strategy if kind == "rollout" else cfg.algo
+                changes[(kind, name, str(was), cfg.plugin)] += 1
+    out = []
+    for (kind, name, was, now), n in sorted(changes.items()):
+        (dist_was, _, v_was), (dist_now, _, v_now) = was.rpartition(" "), now.rpartition(" ")
+        what = f"{dist_now} {v_was} → {v_now}" if dist_was == dist_now else f"{was} → {now}"
+        out.append(f"{n} run{'s' * (n != 1)} new: plugin {what} ({kind} {name}); the runs of {was} stay in the "
+                   "store")
+    return out
+
+
 def mark_failed(root: Path, spec: RunSpec, error: str, **extra) -> None:
     """Say in ``spec``'s manifest that it failed with ``error`` (for a run whose own process could not:
     its worker died, or a companion of its population raised before it was trained); ``extra`` keys are

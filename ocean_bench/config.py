@@ -582,17 +582,20 @@ class RunSpec:
     def to_dict(self) -> dict:
         return asdict(self)
 
-    @property
-    def config_hash(self) -> str:
-        """Hash of what changes results (not the suite name, the device, the numeric path nor the checkpoint
-        interval)."""
+    def hashed_config(self) -> str:
+        """What :attr:`config_hash` hashes, as sorted JSON: the config without the suite name, the device,
+        the numeric path and the checkpoint interval (a regression baseline keeps it to name changed keys)."""
         d = self.to_dict()
         for key in NOT_HASHED:
             d.pop(key)
         for section in {key.split(".")[0] for key in HASHED_IF_CHANGED}:
             d[section] = drop_unchanged(section, d[section])
-        blob = json.dumps(d, sort_keys=True, default=str)
-        return hashlib.sha256(blob.encode()).hexdigest()[:12]
+        return json.dumps(d, sort_keys=True, default=str)
+
+    @property
+    def config_hash(self) -> str:
+        """Hash of what changes results (see :meth:`hashed_config`)."""
+        return hashlib.sha256(self.hashed_config().encode()).hexdigest()[:12]
 
     @property
     def rollout_name(self) -> str:

@@ -54,6 +54,9 @@ DEFAULT_ALPHA = 0.05
 EXACT_TOL = 1e-9
 #: the record's columns a baseline keeps beside BASELINE_COLUMNS (when its runs carried them)
 RECORD_COLUMNS = [COLUMNS[k] for k in KEYS]
+#: a baseline's column of each run's hashed config (JSON, ``RunSpec.hashed_config``): what names the keys of
+#: a "config changed" cell; baselines written before it was kept lack it
+CONFIG = "config"
 
 
 def final_scores(results: pd.DataFrame) -> pd.DataFrame:
@@ -110,7 +113,7 @@ def mark_unusable(verdicts: list[CellVerdict], runs) -> list[CellVerdict]:
 
 def write_baseline(scores: pd.DataFrame, path: Path) -> None:
     """The scores and, where the runs carried it, their compute record (what exact judging compares)."""
-    cols = BASELINE_COLUMNS + [c for c in RECORD_COLUMNS if c in scores]
+    cols = BASELINE_COLUMNS + [c for c in [*RECORD_COLUMNS, CONFIG] if c in scores]
     write_atomic(path, lambda tmp: scores[cols].to_parquet(tmp, index=False))
 
 
@@ -209,7 +212,8 @@ def compare(baseline: pd.DataFrame, current: pd.DataFrame, abs_floor: float = DE
         tol = 0.0 if exact else tolerance(b_scores, c_scores, abs_floor, alpha)
         eb, ec = b["frac_explored"].to_numpy(float), c["frac_explored"].to_numpy(float)
         checked = np.isfinite(eb).all() and np.isfinite(ec).all()
-        if (merged["config_hash_b"] != merged["config_hash_c"]).any():
+        changed = merged["config_hash_b"] != merged["config_hash_c"]
+        if changed.any():
             verdict = "config changed"
         elif len(merged) < len(b):
             verdict = "missing"
@@ -226,8 +230,36 @@ def compare(baseline: pd.DataFrame, current: pd.DataFrame, abs_floor: float = DE
             verdict = "rollouts changed"
         out.append(CellVerdict(key, float(b_scores.mean()), float(c_scores.mean()), d, tol, len(b), len(c), verdict,
                                float(eb.mean()) if checked else math.nan, float(ec.mean()) if checked else math.nan,
-                               "exact" if exact else "statistical", _why(merged, exact, verdict)))
+                               "exact" if exact else "statistical",
+                               config_changes(merged[changed]) if verdict == "config changed"
+                               else _why(merged, exact, verdict)))
     return out
+
+
+def _flat(config: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in config.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_changes(merged: pd.DataFrame) -> str:
+    """The keys whose value differs between the baseline's and the current hashed configs of the seeds in
+    ``merged`` (rows whose config hashes differ), e.g. "agent.penalty_coef 5.0 -> 1.0"."""
+    if f"{CONFIG}_b" not in merged or f"{CONFIG}_c" not in merged or merged[f"{CONFIG}_b"].isna().any():
+        return "the baseline keeps no configs to name the keys (make it again with --update-baseline)"
+    import json
+
+    found: dict[str, str] = {}
+    for b, c in zip(merged[f"{CONFIG}_b"], merged[f"{CONFIG}_c"], strict=True):
+        fb, fc = _flat(json.loads(b)), _flat(json.loads(c)) if isinstance(c, str) else {}
+        for key in sorted(set(fb) | set(fc)):
+            if fb.get(key, "(absent)") != fc.get(key, "(absent)"):
+                found.setdefault(key, f"{key} {fb.get(key, '(absent)')} -> {fc.get(key, '(absent)')}")
+    return "changed: " + "; ".join(found.values()) if found else ""
 
 
 def _why(merged: pd.DataFrame, exact: bool, verdict: str) -> str:

@@ -88,7 +88,7 @@ def test_junit_has_one_case_per_cell_and_failures():
 # -- the CLI, on a results store written for a small suite ---------------------------------
 
 
-def _store(tmp_path, scores_by_rollout):
+def _store(tmp_path, scores_by_rollout, extra: str = ""):
     tmp_path.mkdir(parents=True, exist_ok=True)
     suite = tmp_path / "reg.toml"
     suite.write_text(textwrap.dedent("""
@@ -98,7 +98,7 @@ def _store(tmp_path, scores_by_rollout):
         task = ["hopper-random-v2"]
         algo = ["mopo"]
         rollout = ["mbpo", "ocean"]
-    """))
+    """) + extra)
     res = tmp_path / "res"
     for sp in load_suite(str(suite)).specs:
         r = sp.rollout
@@ -227,3 +227,28 @@ def test_a_baseline_that_is_a_folder_or_of_another_suite_says_so_and_missing_cel
     out = runner.invoke(app, ["regress", str(suite), "--results", str(part), "--baseline", str(base)])
     assert "1 of 2 cells within tolerance (0 judged exactly, 1 by the statistical tolerance, 1 missing: not judged)" \
         in _flat(out), out.output
+
+
+def test_config_changed_names_the_keys_that_changed(tmp_path):
+    """The baseline keeps each run's hashed config: a cell whose runs now have another config (a setting
+    outside the cell key) says which keys changed, and from what to what; a baseline without configs says
+    it cannot name them."""
+    scores = {"mbpo": [10.0, 11.0, 12.0], "ocean": [20.0, 21.0, 22.0]}
+    suite, res = _store(tmp_path / "a", scores)
+    base = tmp_path / "base.parquet"
+    up = runner.invoke(app, ["regress", str(suite), "--baseline", str(base), "--results", str(res),
+                             "--update-baseline"])
+    assert up.exit_code == 0, up.output
+    assert pd.read_parquet(base)["config"].str.startswith("{").all()
+    suite, res = _store(tmp_path / "b", scores, extra='"agent.penalty_coef" = 2.5\n"dynamics.logvar_loss_coef" = 0.03\n')
+    out = runner.invoke(app, ["regress", str(suite), "--baseline", str(base), "--results", str(res)],
+                        env={"COLUMNS": "400"})
+    assert out.exit_code == 1, out.output
+    text = _flat(out)
+    assert text.count("config changed (changed: agent.penalty_coef None -> 2.5; dynamics.logvar_loss_coef ") == 2, text
+    assert "-> 0.03)" in text
+    old = tmp_path / "old.parquet"
+    pd.read_parquet(base).drop(columns="config").to_parquet(old)
+    out = runner.invoke(app, ["regress", str(suite), "--baseline", str(old), "--results", str(res)],
+                        env={"COLUMNS": "400"})
+    assert out.exit_code == 1 and "config changed (the baseline keeps no configs to name the keys" in _flat(out)

@@ -53,6 +53,8 @@ def regress(
                 damaged.append(sp.run_id)
                 warn(f"{exc}; left out")
         current = rg.final_scores(pd.concat(frames) if frames else pd.DataFrame())
+        configs = {sp.run_id: sp.hashed_config() for sp in specs}  # a run file is of its id's spec
+        current[rg.CONFIG] = current["run_id"].map(configs)
         if update_baseline:
             if unusable:
                 raise OceanBenchError(f"{len(unusable)} run(s) of suite {s.name} use a plugin that cannot be used "
@@ -97,13 +99,14 @@ def regress(
         table.add_column(col)
     colour = {"ok": "green", "improved": "yellow", "config changed": "yellow"}
     for v in verdicts:
+        # a statistical cell's why (its records) is summed up below the table
+        shown = v.why and (v.mode == "exact" or v.verdict in (rg.UNUSABLE, "config changed"))
         frac = "" if math.isnan(v.explored_baseline) else f"{v.explored_baseline:.2f}>{v.explored_current:.2f}"
         table.add_row(escape(v.label()), f"{v.n_current}/{v.n_baseline}", f"{v.baseline_mean:.2f}",
                       f"{v.current_mean:.2f}", f"{v.delta:+.2f}",
                       "exact" if v.mode == "exact" else f"{v.tolerance:.2f}", *([frac] * explored),
                       f"[{colour.get(v.verdict, 'red')}]{escape(v.verdict)}[/]"
-                      + (escape(f" ({v.why})") if (v.mode == "exact" or v.verdict == rg.UNUSABLE) and v.why
-                         else ""))
+                      + (escape(f" ({v.why})") if shown else ""))
     console.print(table)
     bad = [v for v in verdicts if not v.ok]
     missing = sum(v.verdict == "missing" for v in verdicts)
@@ -115,7 +118,7 @@ def regress(
                   + (f", {blocked} not judged: their plugin cannot be used here" if blocked else "") + ")")
     whys = {}
     for v in verdicts:
-        if v.mode == "statistical" and v.why and v.verdict not in ("missing", rg.UNUSABLE):
+        if v.mode == "statistical" and v.why and v.verdict not in ("missing", rg.UNUSABLE, "config changed"):
             whys.setdefault(v.why, []).append(v)
     for why, cells in whys.items():
         console.print(escape(f"statistical, not exact, for {len(cells)} cell(s): {why}"))

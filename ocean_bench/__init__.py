@@ -5,6 +5,7 @@ prints as one line, paths checked to stay inside their folder, and atomic file w
 
 from __future__ import annotations
 
+import errno
 import os
 from pathlib import Path
 
@@ -33,22 +34,40 @@ def inside(folder: Path, *parts: str) -> Path:
     return path
 
 
+class NoSpace(OceanBenchError):
+    """A file could not be written because its disk (or the user's quota on it) is full."""
+
+
+#: the errnos of a full disk and of a full quota
+FULL = (errno.ENOSPC, errno.EDQUOT)
+
+
 def write_atomic(path: Path, write) -> None:
     """``write(tmp)`` to ``.<name>.tmp<pid>`` beside ``path`` (one per process: concurrent writers never
     share one), then rename it onto ``path``: a reader sees the old file or the whole new one, never a
-    part. The temporary file is removed if writing fails."""
+    part. The temporary file is removed if writing fails; a full disk raises :class:`NoSpace`, one line
+    naming ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         write(tmp)
         os.replace(tmp, path)
+    except OSError as exc:
+        if exc.errno in FULL:
+            raise NoSpace(f"no space left on device writing {path}") from None
+        raise
     finally:
         tmp.unlink(missing_ok=True)
 
 
 def torch_save_atomic(obj, path: Path) -> None:
-    """``torch.save(obj)`` to ``path`` atomically (:func:`write_atomic`)."""
+    """``torch.save(obj)`` to ``path`` atomically (:func:`write_atomic`). Serialized in memory first:
+    torch's own file writer reports a full disk as "unexpected pos", a plain write as ENOSPC."""
+    import io
+
     import torch  # here: the package's root must not make every import pay for torch
 
-    write_atomic(path, lambda tmp: torch.save(obj, tmp))
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    write_atomic(path, lambda tmp: tmp.write_bytes(buf.getbuffer()))

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ocean_bench import OceanBenchError, inside, write_atomic
+from ocean_bench import NoSpace, OceanBenchError, inside, write_atomic
 
 
 class DamagedRun(OceanBenchError):
@@ -39,6 +39,8 @@ class StoreWriteError(OceanBenchError):
 def _atomic(path: Path, write) -> None:
     try:
         write_atomic(path, write)
+    except NoSpace as exc:
+        raise StoreWriteError(str(exc)) from None
     except OSError as exc:
         raise StoreWriteError(f"cannot write {path} ({exc.strerror or type(exc).__name__})") from None
 

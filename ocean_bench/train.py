@@ -15,6 +15,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import socket
 import subprocess
 import sys
@@ -28,7 +29,7 @@ import pandas as pd
 import torch
 
 import ocean_bench
-from ocean_bench import OceanBenchError, inside, numerics, torch_save_atomic
+from ocean_bench import NoSpace, OceanBenchError, inside, numerics, torch_save_atomic
 from ocean_bench.agents import make_agent
 from ocean_bench.allocator import keep_freed_memory
 from ocean_bench.buffer import ReplayBuffer
@@ -261,7 +262,8 @@ def _write_failed(root: Path, spec: RunSpec, manifest: dict, exc: BaseException)
         how = str(exc) or "Ctrl-C"
         manifest.update(status="interrupted", error=f"interrupted ({how}); rerun to resume", finished=time.time())
     else:  # the last frames too (file:line), for a bug in a plugin or in ocean-bench: `status --errors`
-        manifest.update(status="failed", error=f"{type(exc).__name__}: {exc}", finished=time.time(),
+        line = str(exc) if isinstance(exc, OceanBenchError) else f"{type(exc).__name__}: {exc}"  # ours: one line
+        manifest.update(status="failed", error=line, finished=time.time(),
                         traceback="".join(traceback.format_exception(exc, limit=-TRACEBACK_FRAMES)))
     try:
         write_manifest(root, spec.suite, spec.run_id, manifest)
@@ -285,6 +287,32 @@ def _save_checkpoints(paths: list[Path], step: int, rows: list[list[dict]], elap
                 "fake": member_state(fake_state, p, P), "data_rng": rng_states[p], "u_max": u_max,
                 "failed": json.dumps(failed[p])}
         torch_save_atomic(blob, path)
+
+
+def _nbytes(state) -> int:
+    """Bytes of the tensors in a nested state (dicts, lists, tensors, plain values)."""
+    if isinstance(state, torch.Tensor):
+        return state.nelement() * state.element_size()
+    if isinstance(state, dict):
+        return sum(_nbytes(v) for v in state.values())
+    if isinstance(state, list | tuple):
+        return sum(_nbytes(v) for v in state)
+    return 0
+
+
+def check_checkpoint_space(paths: list[Path], agent, model, fake: ReplayBuffer) -> None:
+    """One line before the first step when the checkpoints' disk cannot take them. Their size is known
+    now: the population's state, its model buffer allocated whole, and the dynamics model in every
+    seed's file (``model`` None: model-free). Each file's new copy is written beside its old one."""
+    P = len(paths)
+    per_seed = ((_nbytes(agent.state_dict()) + _nbytes(fake.state_dict())) // P
+                + (_nbytes(model.ensemble.state_dict()) if model is not None else 0) + 2**20)  # + its plain values
+    on_disk = sum(p.stat().st_size for p in paths if p.exists())
+    need = max(P * per_seed - on_disk, per_seed)
+    free = shutil.disk_usage(paths[0].parent).free
+    if free < need:
+        raise NoSpace(f"no space left on device for the checkpoints in {paths[0].parent}: {P} seed(s) need about "
+                      f"{need / 2**20:.1f} MiB, {free / 2**20:.1f} MiB are free; free some, or pass another --results")
 
 
 def _load_checkpoint(path: Path, dev: str) -> dict | None:
@@ -454,6 +482,8 @@ def _train(specs: list[RunSpec], progress, ckpt_paths: list[Path], states: list[
             strategy.prepare(model, *dataset_sa)
     resumed_from = first_step - 1
 
+    if ckpt_paths and spec.total_steps > ckpt_every:
+        check_checkpoint_space(ckpt_paths, agent, model, fake)
     envs = EnvPool(eval_env)
     record = compute_record(dev)  # this process's: every row it evaluates carries it
     t_setup = time.perf_counter() - t0

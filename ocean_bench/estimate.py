@@ -5,12 +5,14 @@ the moment."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import statistics
 import time
 from collections.abc import Callable
+from contextvars import ContextVar
 from functools import cache
 from pathlib import Path
 
@@ -25,6 +27,23 @@ from ocean_bench.rng import SeedGenerators
 RATE_KEYS = ("sac_steps_per_s", "sac_bf16_steps_per_s", "combo_steps_per_s", "combo_bf16_steps_per_s",
              "cql_steps_per_s", "td3bc_steps_per_s", "iql_steps_per_s", "dynamics_steps_per_s",
              "dynamics_bf16_steps_per_s", "model_rows_per_s", "model_rows_bf16_per_s")
+
+
+#: called after each item a measurement has timed (a dry run's progress bar); None: nothing is told
+_item_timed: ContextVar[Callable[[], None] | None] = ContextVar("item_timed", default=None)
+#: the items of a measurement: those of the first population size, those of each further one (the
+#: dynamics items are measured once per device)
+ITEMS_FIRST, ITEMS_MORE = len(RATE_KEYS), len(RATE_KEYS) - 4
+
+
+@contextlib.contextmanager
+def telling(callback: Callable[[], None]):
+    """Within it, ``callback()`` after each item a measurement in this thread has timed."""
+    token = _item_timed.set(callback)
+    try:
+        yield
+    finally:
+        _item_timed.reset(token)
 
 
 def _rate(fn: Callable[[], object], seconds: float, device: str, windows: int = 5) -> float:
@@ -47,6 +66,8 @@ def _rate(fn: Callable[[], object], seconds: float, device: str, windows: int = 
             n += 1
         sync()
         rates.append(n / (time.perf_counter() - t))
+    if (told := _item_timed.get()) is not None:
+        told()
     return statistics.median(rates)
 
 
@@ -154,13 +175,15 @@ def rates_path() -> Path:
     return cache_dir() / "rates.json"
 
 
-def _rates_key(device: str, population: int, numerics: str = "default") -> str:
-    """Kept rates belong to one device, population, thread count, CPU model, torch version and numeric path."""
+def _rates_key(device: str, population: int, numerics: str = "default", threads: int | None = None) -> str:
+    """Kept rates belong to one device, population, thread count (default: this process's), CPU model, torch
+    version and numeric path."""
     from ocean_bench.numerics import label
     from ocean_bench.record import cpu_model
 
     path = "" if numerics == "default" else f"|numerics={label(numerics)}"
-    return f"{device}|P={population}|threads={torch.get_num_threads()}|{cpu_model()}|torch {torch.__version__}{path}"
+    threads = torch.get_num_threads() if threads is None else threads
+    return f"{device}|P={population}|threads={threads}|{cpu_model()}|torch {torch.__version__}{path}"
 
 
 def _read_kept() -> tuple[dict, str | None]:
@@ -180,12 +203,15 @@ def _read_kept() -> tuple[dict, str | None]:
     return kept, None
 
 
-def keep_rates(device: str, population: int, rates: dict[str, float], load: float, numerics: str = "default") -> Path:
-    """Keep ``rates`` (measured now on ``numerics`` at this thread count, at ``load`` per core) for later dry
-    runs. Raises OSError when the file cannot be written (a read-only cache, a folder in its place)."""
+def keep_rates(device: str, population: int, rates: dict[str, float], load: float, numerics: str = "default",
+               threads: int | None = None) -> Path:
+    """Keep ``rates`` (measured now on ``numerics`` at ``threads`` torch threads, default this process's, at
+    ``load`` per core) for later dry runs. Raises OSError when the file cannot be written (a read-only cache,
+    a folder in its place)."""
     kept = _read_kept()[0]
-    kept[_rates_key(device, population, numerics)] = {"rates": rates, "measured": time.strftime("%Y-%m-%d %H:%M"),
-                                            "torch_threads": torch.get_num_threads(), "load_per_core": load}
+    threads = torch.get_num_threads() if threads is None else threads
+    kept[_rates_key(device, population, numerics, threads)] = {
+        "rates": rates, "measured": time.strftime("%Y-%m-%d %H:%M"), "torch_threads": threads, "load_per_core": load}
     write_atomic(rates_path(), lambda tmp: tmp.write_text(json.dumps(kept, indent=2, sort_keys=True)))
     return rates_path()
 

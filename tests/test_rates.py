@@ -24,6 +24,9 @@ def _fake(value: float) -> dict:
 def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path))
     monkeypatch.setattr(estimate, "measured_rates", lambda device, seconds=0.7, population=1: _fake(10.0 * population))
+    # bench's portable columns (a child process, there): half the default path's rates
+    monkeypatch.setattr(estimate, "measured_rates_on", lambda numerics, device="cpu", seconds=0.7, population=1:
+                        _fake(10.0 * population * (1 if numerics == "default" else 0.5)))
     monkeypatch.setattr(estimate, "load_per_core", lambda: 0.1)
     return tmp_path
 
@@ -141,3 +144,42 @@ def test_the_dry_run_measures_at_the_runs_thread_count_and_says_so_first(tmp_pat
     text = " ".join(out.output.split())
     assert "measuring this machine's update rates at 1 torch threads" in text
     assert text.index("measuring this machine's") < text.index("rates measured now at 1 torch threads")
+
+
+def test_bench_keeps_both_paths_rates_and_a_portable_dry_run_uses_them(cache):
+    """``bench`` measures the default path at this process's threads and the portable path at its one
+    thread, and keeps both: the dry run of a portable suite (ci, as the README's) then measures nothing."""
+    import torch
+
+    threads = torch.get_num_threads()
+    out = runner.invoke(app, ["bench", "--population", "3"], env={"COLUMNS": "300"})  # ci's populations: P = 3
+    assert out.exit_code == 0, out.output
+    text = " ".join(out.output.split())
+    if threads > 1:
+        assert f"default path at {threads}, portable path at 1 CPU threads" in text, text
+    assert "cpu P=3 portable" in text and "cpu P=3 default" in text
+    kept = json.loads((cache / "rates.json").read_text())
+    for key, entry in kept.items():
+        assert entry["torch_threads"] == (1 if "numerics=portable" in key else threads), key
+    assert sorted(k.split("|")[1] + (" portable" if "portable" in k else "") for k in kept) == [
+        "P=1", "P=1 portable", "P=3", "P=3 portable"]
+    dry = runner.invoke(app, ["run", "suite", "ci", "--dry-run", "--results", str(cache / "res")],
+                        env={"COLUMNS": "300"})
+    assert dry.exit_code == 0, dry.output
+    text = " ".join(dry.output.split())
+    assert "measuring" not in text and "rates kept by `ocean-bench bench`" in text and "portable numerics" in text
+
+
+def test_a_measurement_tells_each_item_it_has_timed():
+    """What the dry run's progress bar counts: every item of the first population size, then all but the
+    dynamics items (measured once per device) for each further size."""
+    ticks = []
+    estimate.measured_rates.cache_clear()
+    estimate._model_rates.cache_clear()
+    with estimate.telling(lambda: ticks.append(1)):
+        estimate.measured_rates("cpu", 0.001, 3, 1, population=1)
+        assert len(ticks) == estimate.ITEMS_FIRST == len(RATE_KEYS)
+        estimate.measured_rates("cpu", 0.001, 3, 1, population=2)
+    assert len(ticks) == estimate.ITEMS_FIRST + estimate.ITEMS_MORE
+    estimate.measured_rates.cache_clear()
+    estimate._model_rates.cache_clear()

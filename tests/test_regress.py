@@ -240,7 +240,8 @@ def test_config_changed_names_the_keys_that_changed(tmp_path):
                              "--update-baseline"])
     assert up.exit_code == 0, up.output
     assert pd.read_parquet(base)["config"].str.startswith("{").all()
-    suite, res = _store(tmp_path / "b", scores, extra='"agent.penalty_coef" = 2.5\n"dynamics.logvar_loss_coef" = 0.03\n')
+    changed = '"agent.penalty_coef" = 2.5\n"dynamics.logvar_loss_coef" = 0.03\n'
+    suite, res = _store(tmp_path / "b", scores, extra=changed)
     out = runner.invoke(app, ["regress", str(suite), "--baseline", str(base), "--results", str(res)],
                         env={"COLUMNS": "400"})
     assert out.exit_code == 1, out.output

@@ -179,6 +179,8 @@ def test_bench_prints_the_rates_it_measured_and_keeps_them(tmp_path, monkeypatch
 
     monkeypatch.setenv("OCEAN_BENCH_CACHE", str(tmp_path))
     monkeypatch.setattr(estimate, "measured_rates", lambda device, seconds, population: _fake_rates(10.0 * population))
+    monkeypatch.setattr(estimate, "measured_rates_on", lambda numerics, device, seconds, population:
+                        _fake_rates(10.0 * population))  # both paths (the portable one measures in a child)
     monkeypatch.setattr(estimate, "load_per_core", lambda: 0.9)
     res = CliRunner().invoke(app, ["bench", "--population", "4"])
     assert res.exit_code == 0, res.output

@@ -16,8 +16,9 @@ MAX_BENCH_POPULATION = 1024
 def bench(
     seconds: float = typer.Option(0.7, help="Measuring time per item, in 5 windows whose median counts."),
     population: int = typer.Option(8, help="The population size measured beside P = 1 (CUDA: twice this)."),
-    numerics: str = typer.Option("default", help="The numeric path measured: default | portable (measured in a "
-                                 "child process on that path, at one torch thread)."),
+    numerics: str = typer.Option("both", help="The numeric paths measured and kept: both | default | portable "
+                                 "(the portable path in a child process on that path, at its one torch thread; the "
+                                 "default path at this process's threads)."),
     compare_numerics: bool = typer.Option(False, "--compare-numerics", help="Measure the default and the portable "
                                           "path side by side, both at the portable path's one torch thread, and "
                                           "print each rate's portable/default ratio."),
@@ -30,24 +31,34 @@ def bench(
 
     from ocean_bench.config import check_range
     from ocean_bench.estimate import HIGH_LOAD, REFERENCE, keep_rates, load_per_core, measured_rates_on, rates_path
-    from ocean_bench.numerics import PORTABLE_THREADS, check_cpu, check_name
+    from ocean_bench.numerics import NUMERICS, PORTABLE_THREADS, check_cpu
 
     try:
         check_range("--seconds", seconds, "> 0")
         check_range("--population", population, f"[1, {MAX_BENCH_POPULATION}]")
-        check_name(numerics)
+        if numerics not in (*NUMERICS, "both"):
+            raise OceanBenchError(f"unknown numerics {numerics!r}; allowed: {', '.join(NUMERICS)}, both")
         if numerics == "portable" or compare_numerics:
             check_cpu()
     except OceanBenchError as exc:
         fail(exc)
-    paths = ["default", "portable"] if compare_numerics else [numerics]
-    if "portable" in paths:  # the same thread count on both sides of a ratio, and in the kept rates' key
+    paths = ["default", "portable"] if compare_numerics or numerics == "both" else [numerics]
+    if numerics == "both" and not compare_numerics:
+        try:
+            check_cpu()
+        except OceanBenchError as exc:  # this CPU cannot run the portable path: keep the default path's
+            warn(f"{exc}: only the default path is measured")
+            paths = ["default"]
+    if compare_numerics or paths == ["portable"]:  # one thread count on both sides of a ratio
         torch.set_num_threads(PORTABLE_THREADS)
+    threads = {"default": torch.get_num_threads(), "portable": PORTABLE_THREADS}
     columns = [("cpu", p, path) for p in (1, population) for path in paths]
     if torch.cuda.is_available():
         columns += [("cuda", 1, "default"), ("cuda", 2 * population, "default")]
+    split = len({threads[path] for path in paths}) > 1  # each path at its own thread count
+    at = ", ".join(f"{path} path at {threads[path]}" for path in paths) if split else str(torch.get_num_threads())
     table = Table(title=f"ocean-bench throughput (walker2d sizes, batch 256 per seed; torch {torch.__version__}, "
-                        f"{torch.get_num_threads()} CPU threads)")
+                        f"{at} CPU threads)")
     table.add_column("item")
     for dev, p, path in columns:
         table.add_column(f"{dev} P={p}" + (f" {path}" if len(paths) > 1 or path != "default" else ""))
@@ -60,7 +71,7 @@ def bench(
     kept, not_kept = None, None
     try:
         for (d, p, path), r in rates.items():
-            kept = keep_rates(d, p, r, load, path)
+            kept = keep_rates(d, p, r, load, path, threads[path])
     except OSError as exc:  # a folder at the file's place, a read-only cache: the table still counts
         not_kept = f"{rates_path()} ({exc.strerror or type(exc).__name__})"
     labels = {"sac_steps_per_s": "SAC update, seed-steps/s",
@@ -87,8 +98,8 @@ def bench(
     if not_kept:
         warn(f"cannot keep these rates in {not_kept}; dry runs measure their own (load {load:.2f} per core)")
     else:
-        console.print(escape(f"kept in {kept} for `run suite --dry-run` at {torch.get_num_threads()} torch threads "
-                             f"(load {load:.2f} per core; other population sizes are scaled from these)"),
+        console.print(escape(f"kept in {kept} for `run suite --dry-run` ({at if split else 'at ' + at} torch "
+                             f"threads; load {load:.2f} per core; other population sizes are scaled from these)"),
                       highlight=False)
     if load >= HIGH_LOAD:
         warn(f"the load was high ({load:.2f} per core): these rates are low; run `ocean-bench bench` again on "

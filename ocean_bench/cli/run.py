@@ -482,7 +482,15 @@ def _print_matrix(s, specs, pops: list[list], gpus_per_run: float | None = None)
     import torch
     from rich.table import Table
 
-    from ocean_bench.estimate import estimate_seconds, kept_rates, rates_for_estimate, scaled_rates
+    from ocean_bench.estimate import (
+        ITEMS_FIRST,
+        ITEMS_MORE,
+        estimate_seconds,
+        kept_rates,
+        rates_for_estimate,
+        scaled_rates,
+        telling,
+    )
 
     cells: dict[tuple, list] = {}
     for sp in specs:
@@ -510,12 +518,18 @@ def _print_matrix(s, specs, pops: list[list], gpus_per_run: float | None = None)
                       "(`ocean-bench bench --device cuda` keeps them on a GPU machine)")
         return
     sizes = sorted(set(size.values()))
-    if not all(kept_rates(dev, p, path) is not None or scaled_rates(dev, p, path) is not None for p in sizes):
+    unknown = [p for p in sizes if kept_rates(dev, p, path) is None and scaled_rates(dev, p, path) is None]
+    if unknown:
         console.print(escape(f"measuring this machine's update rates at {torch.get_num_threads()} torch threads "
                              f"(none kept for {dev}, {path} numerics; `ocean-bench bench` keeps them): "
-                             f"{len(sizes)} population size{'s' * (len(sizes) > 1)}, each 0.7 s of updates per "
+                             f"{len(unknown)} population size{'s' * (len(unknown) > 1)}, each 0.7 s of updates per "
                              "algorithm and precision, longer under load"), highlight=False, soft_wrap=True)
-    rates = {p: rates_for_estimate(dev, p, path) for p in sizes}
+    items = ITEMS_FIRST + ITEMS_MORE * (len(unknown) - 1) if unknown else 0
+    with Progress(TextColumn("measuring"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console,
+                  disable=not (unknown and sys.stdout.isatty()), transient=True) as bar:
+        timed = bar.add_task("measuring", total=items)
+        with telling(lambda: bar.advance(timed)):
+            rates = {p: rates_for_estimate(dev, p, path) for p in sizes}
 
     def cost(group) -> float:
         return sum(estimate_seconds(sp, size[sp.run_id], dev, rates[size[sp.run_id]][0]) for sp in group) / 3600

@@ -320,8 +320,8 @@ def rates_for_estimate(device: str = "cpu", population: int = 1,
            "none kept: `ocean-bench bench` on an idle machine keeps them")
     line = f"rates measured now at {torch.get_num_threads()} torch threads ({why})"
     if numerics != current():
-        line += (f"; on the {current()} numeric path, not the runs' {numerics} (`ocean-bench bench --numerics "
-                 f"{numerics}` keeps that path's rates)")
+        line += (f"; on the {current()} numeric path, not the runs' {numerics} (`ocean-bench bench` keeps both "
+                 "paths' rates)")
     if load >= HIGH_LOAD:
         line += f"; the load was high ({load:.2f} per core), so the estimate is too high"
     return rates, line

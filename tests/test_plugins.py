@@ -62,6 +62,14 @@ def _suite(folder: Path, body: str, name: str = "plug") -> Path:
     return p
 
 
+def _plugins_for_workers(monkeypatch, tmp_path: Path, dists: dict) -> None:
+    """:func:`use_plugins`, and the worker processes of ``run suite`` find them too (on ``PYTHONPATH``, as an
+    installed package)."""
+    use_plugins(monkeypatch, tmp_path / "site", dists)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path / "site"), str(EXAMPLES),
+                                                      os.environ.get("PYTHONPATH", "")]))
+
+
 def test_builtin_run_ids_are_unchanged():
     from ocean_bench.suites import load_suite
 
@@ -341,12 +349,10 @@ def test_a_suite_with_plugins_runs_reports_and_goes_on_past_a_failing_plugin(tmp
     from ocean_bench.suites import load_suite
 
     # names no installed package uses: the workers see this distribution and any real one side by side
-    use_plugins(monkeypatch, tmp_path / "site", {"fixture-plugins": {
+    _plugins_for_workers(monkeypatch, tmp_path, {"fixture-plugins": {
         "ocean_bench.rollouts": {"fx_cautious": "ocean_bench_examples.cautious:CautiousRollout",
                                  "fx_raising": "brokenplug:RaisingRollout"},
         "ocean_bench.agents": {"fx_std": "ocean_bench_examples.std_penalty:StdPenaltyMOPO"}}})
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path / "site"), str(EXAMPLES),
-                                                      os.environ.get("PYTHONPATH", "")]))
     try:
         suite = _suite(tmp_path, '[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\n'
                                  'rollout = ["mbpo", "fx_cautious", "fx_raising"]\n'
@@ -415,10 +421,8 @@ def test_an_agent_plugin_with_an_estimator_of_its_own_is_refused_in_one_line(tmp
 def test_a_failed_run_keeps_its_traceback_and_status_errors_prints_it(tmp_path, monkeypatch):
     """A plugin that raises: the manifest keeps the error line and the last frames (file:line of the plugin's
     raise); ``status`` shows the line, ``status --errors`` the frames."""
-    use_plugins(monkeypatch, tmp_path / "site", {"fixture-plugins": {
+    _plugins_for_workers(monkeypatch, tmp_path, {"fixture-plugins": {
         "ocean_bench.rollouts": {"fx_raising": "brokenplug:RaisingRollout"}}})
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path / "site"), str(EXAMPLES),
-                                                      os.environ.get("PYTHONPATH", "")]))
     try:
         suite = _suite(tmp_path, '[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\nrollout = "fx_raising"\n')
         res = tmp_path / "res"
@@ -441,10 +445,8 @@ def test_a_plugin_that_stops_importing_leaves_status_and_regress_to_the_other_ce
     """A suite of MOPO and MOPO+plugin trained and its baseline written; then the plugin's import fails.
     ``status`` and ``regress`` show the MOPO cell as before and the plugin's cell with its one-line problem
     (regress: not judged, so the check fails); ``run suite`` still refuses the suite in one line."""
-    use_plugins(monkeypatch, tmp_path / "site", {"fixture-plugins": {
+    _plugins_for_workers(monkeypatch, tmp_path, {"fixture-plugins": {
         "ocean_bench.rollouts": {"fx_cautious": "ocean_bench_examples.cautious:CautiousRollout"}}})
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path / "site"), str(EXAMPLES),
-                                                      os.environ.get("PYTHONPATH", "")]))
     try:
         suite = _suite(tmp_path, '[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\n'
                                  'rollout = ["mbpo", "fx_cautious"]\n"rollout.fx_cautious.quantile" = 0.3\n')
@@ -492,10 +494,8 @@ def test_after_a_plugin_version_changes_the_dry_run_and_run_suite_say_which_runs
     from ocean_bench import estimate
 
     monkeypatch.setattr(estimate, "rates_for_estimate", lambda dev, p, numerics="default": (FIXED_RATES, "fixed rates"))
-    use_plugins(monkeypatch, tmp_path / "site", {"fixture-plugins": {
+    _plugins_for_workers(monkeypatch, tmp_path, {"fixture-plugins": {
         "ocean_bench.rollouts": {"fx_cautious": "ocean_bench_examples.cautious:CautiousRollout"}}})
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path / "site"), str(EXAMPLES),
-                                                      os.environ.get("PYTHONPATH", "")]))
     try:
         suite = _suite(tmp_path, '[[matrix]]\ntask = "hopper-random-v2"\nalgo = "mopo"\nrollout = "fx_cautious"\n')
         suite.write_text(suite.read_text().replace("seeds = 1", "seeds = 2"))

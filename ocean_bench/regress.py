@@ -30,6 +30,7 @@ already regressed), which fails the check too.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -251,14 +252,13 @@ def config_changes(merged: pd.DataFrame) -> str:
     ``merged`` (rows whose config hashes differ), e.g. "agent.penalty_coef 5.0 -> 1.0"."""
     if f"{CONFIG}_b" not in merged or f"{CONFIG}_c" not in merged or merged[f"{CONFIG}_b"].isna().any():
         return "the baseline keeps no configs to name the keys (make it again with --update-baseline)"
-    import json
-
     found: dict[str, str] = {}
     for b, c in zip(merged[f"{CONFIG}_b"], merged[f"{CONFIG}_c"], strict=True):
         fb, fc = _flat(json.loads(b)), _flat(json.loads(c)) if isinstance(c, str) else {}
         for key in sorted(set(fb) | set(fc)):
-            if fb.get(key, "(absent)") != fc.get(key, "(absent)"):
-                found.setdefault(key, f"{key} {fb.get(key, '(absent)')} -> {fc.get(key, '(absent)')}")
+            was, now = fb.get(key, "(absent)"), fc.get(key, "(absent)")
+            if was != now:
+                found.setdefault(key, f"{key} {was} -> {now}")
     return "changed: " + "; ".join(found.values()) if found else ""
 
 

@@ -160,7 +160,7 @@ class _Checker:
 
     def __init__(self, path: Path, tasks: bool = True) -> None:
         self.path = path
-        self.tasks = tasks  # False: a reading command's check (nor is an unusable plugin's parameter)
+        self.tasks = tasks  # False (a reading command): a task's grammar only; an unusable plugin's keys pass
 
     def fail(self, where: str, msg: str) -> typing.NoReturn:
         raise OceanBenchError(f"suite file {self.path}: {where}: {msg}")

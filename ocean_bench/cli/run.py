@@ -35,7 +35,6 @@ from ocean_bench.cli.common import (
 )
 
 run_app = typer.Typer(help="Train runs.", no_args_is_help=True)
-
 app.add_typer(run_app, name="run")
 
 

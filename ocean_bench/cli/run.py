@@ -511,12 +511,12 @@ def _print_matrix(s, specs, pops: list[list], gpus_per_run: float | None = None)
     dev = specs[0].device
 
     path = specs[0].numerics if len({sp.numerics for sp in specs}) == 1 else "default"
-    if dev.startswith("cuda") and not _rates_here(dev, sorted(set(size.values())), path):
+    sizes = sorted(set(size.values()))
+    if dev.startswith("cuda") and not _rates_here(dev, sizes, path):
         console.print(f"{len(specs)} runs in {_populations_line(pops)}, {total_steps:,} gradient steps; cost "
                       f"unknown here: this machine keeps no {dev} rates and has no GPU to measure them "
                       "(`ocean-bench bench --device cuda` keeps them on a GPU machine)")
         return
-    sizes = sorted(set(size.values()))
     unknown = [p for p in sizes if kept_rates(dev, p, path) is None and scaled_rates(dev, p, path) is None]
     if unknown:
         console.print(escape(f"measuring this machine's update rates at {torch.get_num_threads()} torch threads "

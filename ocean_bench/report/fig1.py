@@ -62,9 +62,10 @@ def _rollouts(res: SuiteResults, runs: pd.DataFrame, warn) -> tuple[dict[str, pd
     from ocean_bench.store import read_manifest
 
     out, left_out = {}, []
+    seed_of = dict(zip(runs["run_id"], runs["seed"], strict=True))
 
     def leave_out(rid: str, why: str) -> None:
-        seed = int(runs.set_index("run_id").loc[rid, "seed"])
+        seed = int(seed_of[rid])
         left_out.append(f"seed {seed} ({why})")
         line = f"Figure 1 leaves out seed {seed} ({rid}): {why}"
         res.notes.append(line)

@@ -142,27 +142,23 @@ def connect(ray, address: str | None) -> bool:
     target = _cluster_address(ray, address)
     kwargs = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
     dialing = contextlib.nullcontext()
-    if target is None:
-        kwargs.update(_node_ip_address="127.0.0.1")
-        where = "a new local Ray instance"
-    else:
-        kwargs["address"] = target
-        where = f"the Ray cluster at {target}"
-        if target != "auto":
-            host, port = parse_address(target)
-            if not _listens("127.0.0.1" if is_loopback(host) else host, port):
-                raise OceanBenchError(f"cannot connect to Ray at {target}: nothing listens there (the head's "
-                                      "GCS address is what `ray start --head` prints)")
-            if is_loopback(host):  # the driver's node IP matches the address: a cluster on this machine
-                kwargs["_node_ip_address"] = "127.0.0.1"
-                dialing = _loopback_dialing(ray)
     if target is None:  # here, not in a thread: Ray's processes die with the thread that started them
         try:
-            ray.init(**kwargs)
+            ray.init(**kwargs, _node_ip_address="127.0.0.1")
         except Exception as exc:
-            raise OceanBenchError(f"cannot start {where}: {type(exc).__name__}: "
+            raise OceanBenchError(f"cannot start a new local Ray instance: {type(exc).__name__}: "
                                   f"{(str(exc).strip().splitlines() or [''])[0]}") from None
         return True
+    kwargs["address"] = target
+    where = f"the Ray cluster at {target}"
+    if target != "auto":
+        host, port = parse_address(target)
+        if not _listens("127.0.0.1" if is_loopback(host) else host, port):
+            raise OceanBenchError(f"cannot connect to Ray at {target}: nothing listens there (the head's "
+                                  "GCS address is what `ray start --head` prints)")
+        if is_loopback(host):  # the driver's node IP matches the address: a cluster on this machine
+            kwargs["_node_ip_address"] = "127.0.0.1"
+            dialing = _loopback_dialing(ray)
     outcome: list = []
 
     def init() -> None:
